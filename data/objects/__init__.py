@@ -1,0 +1,1 @@
+"""Object database: procedural CAD generators, ShapeNet importer, ObjectDatabase."""

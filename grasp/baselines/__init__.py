@@ -1,0 +1,1 @@
+"""Grasping baselines."""

@@ -1,0 +1,1 @@
+"""Pose metrics: functional core and torchmetrics wrappers."""

@@ -1,0 +1,1 @@
+"""FFB6D-8OBB network blocks."""

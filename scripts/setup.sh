@@ -1,0 +1,76 @@
+#!/usr/bin/env bash
+# Idempotent set-up from a fresh machine: system packages (Vulkan lavapipe >= 24.3, libusb),
+# the .venv with the project and its dev extras, and the robot assets.
+# Re-running it is cheap: each step checks whether it is already done.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$(pwd)
+VENV=${VENV:-$ROOT/.venv}
+PYTHON=${PYTHON:-python3}
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+as_root() {
+  if [ "$(id -u)" -eq 0 ]; then "$@";
+  elif command -v sudo >/dev/null 2>&1; then sudo "$@";
+  else log "not root and no sudo: cannot run '$*'"; return 1; fi
+}
+
+mesa_ok() {
+  # lavapipe must be Mesa >= 24.3 for SAPIEN 3 (older versions crash or render black).
+  local v
+  v=$(dpkg-query -W -f='${Version}' mesa-vulkan-drivers 2>/dev/null || true)
+  [ -n "$v" ] || return 1
+  dpkg --compare-versions "$v" ge "24.3" && [ -n "$(ls /usr/share/vulkan/icd.d/lvp_icd*.json 2>/dev/null)" ]
+}
+
+system_packages() {
+  local need=0
+  mesa_ok || need=1
+  dpkg-query -W -f='${Status}' libusb-1.0-0 2>/dev/null | grep -q "ok installed" || need=1
+  dpkg-query -W -f='${Status}' libvulkan1 2>/dev/null | grep -q "ok installed" || need=1
+  if [ $need -eq 0 ]; then log "system packages present"; return 0; fi
+  if ! command -v apt-get >/dev/null 2>&1; then
+    log "no apt-get: install Mesa lavapipe (>= 24.3), libvulkan1 and libusb-1.0-0 yourself"; return 0
+  fi
+  local codename target=""
+  codename=$(. /etc/os-release && echo "${VERSION_CODENAME:-}")
+  if [ "$codename" = "bookworm" ]; then
+    # Debian 12's own Mesa (22.3) is too old for SAPIEN's lavapipe path: use backports.
+    if ! grep -rqs "bookworm-backports" /etc/apt/sources.list /etc/apt/sources.list.d/; then
+      log "adding bookworm-backports for Mesa >= 24.3"
+      echo "deb http://deb.debian.org/debian bookworm-backports main" | as_root tee /etc/apt/sources.list.d/backports.list >/dev/null
+    fi
+    target="-t bookworm-backports"
+  fi
+  log "installing system packages (Vulkan lavapipe, libusb)"
+  as_root apt-get update -qq
+  # shellcheck disable=SC2086
+  as_root env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $target \
+    mesa-vulkan-drivers libvulkan1 libusb-1.0-0 libegl1 libgl1 libgomp1 >/dev/null
+  mesa_ok || log "warning: Mesa lavapipe >= 24.3 still missing; rendering will fail"
+}
+
+python_env() {
+  local stamp="$VENV/.tabletop-twin-installed"
+  local want
+  want=$(cat pyproject.toml | sha1sum | cut -c1-16)
+  if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then log "venv up to date"; return 0; fi
+  [ -x "$VENV/bin/python" ] || { log "creating $VENV"; "$PYTHON" -m venv "$VENV"; }
+  "$VENV/bin/python" -m pip install -q --upgrade pip
+  # torch first and pinned: the CPU build of 2.13.0; a bare 'torch' would pull a CUDA build.
+  "$VENV/bin/python" -m pip install -q "torch==2.13.0"
+  "$VENV/bin/python" -m pip install -q -e ".[dev]"
+  echo "$want" > "$stamp"
+  log "venv ready"
+}
+
+assets() {
+  # Robot assets: cleaned Panda collision meshes and SRDF, built once under cache/.
+  "$VENV/bin/python" -m grasp assets --quiet 2>/dev/null || log "robot assets will be prepared on first use"
+}
+
+system_packages
+python_env
+assets
+log "done"
