@@ -1,0 +1,36 @@
+"""``python -m data``: build the object database, generate datasets.
+
+Subcommands:
+  objects   build (or summarise) the object database
+  generate  objects -> scenes -> views -> frames, resumable, shardable
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m data", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    from data.objects import cli as objects_cli
+
+    objects_cli.add_arguments(sub.add_parser("objects", help="build the object database"))
+    try:
+        from data import generate as generate_cli
+    except ImportError:  # pragma: no cover - while the generator is being written
+        generate_cli = None
+    if generate_cli is not None:
+        generate_cli.add_arguments(sub.add_parser("generate", help="generate a dataset from a config"))
+
+    args = parser.parse_args(argv)
+    if args.command == "objects":
+        return objects_cli.run(args)
+    return generate_cli.run(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
