@@ -228,9 +228,15 @@ def look_at_opencv(eye: Iterable[float], target: Iterable[float], up_hint: Itera
 
 
 def intrinsics_from_fovy(width: int, height: int, fovy: float) -> np.ndarray:
-    """3x3 pinhole intrinsics of SAPIEN's camera: fy = (h/2)/tan(fovy/2), fx = fy, c = (w/2, h/2)."""
+    """3x3 OpenCV intrinsics of a SAPIEN camera with vertical field of view ``fovy`` (radians).
+
+    fy = (h/2) / tan(fovy/2), fx = fy. SAPIEN reports the principal point as (w/2, h/2) in
+    continuous image coordinates; in OpenCV's convention (pixel u's centre at u) that is
+    (w/2 - 0.5, h/2 - 0.5), as in NOCS CAMERA's (319.5, 239.5). Verified against SAPIEN's
+    'Position' picture in tests/data/test_render.py.
+    """
     fy = (height / 2.0) / math.tan(fovy / 2.0)
-    return np.array([[fy, 0.0, width / 2.0], [0.0, fy, height / 2.0], [0.0, 0.0, 1.0]])
+    return np.array([[fy, 0.0, width / 2.0 - 0.5], [0.0, fy, height / 2.0 - 0.5], [0.0, 0.0, 1.0]])
 
 
 # NOCS dataset intrinsics.

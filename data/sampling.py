@@ -1,0 +1,147 @@
+"""From an RGB-D image to the network's inputs: resized image, xyz map, sampled cloud.
+
+The data module (training) and ``posenet.Predictor`` (inference) both call
+:func:`prepare_inputs`, so that what the network sees at test time is exactly what it saw
+in training. All geometry is in the OpenCV camera frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from data.conventions import backproject
+
+
+@dataclass(frozen=True)
+class InputConfig:
+    """What the network receives.
+
+    ``image_size`` (width, height) the RGB-D image is resized to (640x480 = no resize);
+    ``n_points`` sampled from the valid depth pixels (FFB6D: 12800 = 480*640/24);
+    depths outside ``[min_depth, max_depth]`` metres count as invalid.
+    """
+
+    image_size: tuple[int, int] = (640, 480)
+    n_points: int = 12800
+    min_depth: float = 0.05
+    max_depth: float = 3.0
+
+    def __post_init__(self) -> None:
+        w, h = self.image_size
+        if w < 8 or h < 8:
+            raise ValueError(f"InputConfig: image_size must be at least 8x8, got {self.image_size}")
+        if self.n_points < 4:
+            raise ValueError(f"InputConfig: n_points must be >= 4, got {self.n_points}")
+        if not 0 <= self.min_depth < self.max_depth:
+            raise ValueError(f"InputConfig: need 0 <= min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+
+
+def resize_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """Intrinsics after scaling an image by (sx, sy), pixel centres kept consistent."""
+    K2 = np.asarray(K, dtype=np.float64).copy()
+    K2[0, 0] *= sx
+    K2[1, 1] *= sy
+    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K2
+
+
+def resize_rgbd(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, size: tuple[int, int],
+                masks: tuple[np.ndarray, ...] = ()) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """Resize to ``size`` (w, h): RGB by area averaging, depth and label maps by nearest
+    neighbour (mixing depths across an edge would invent points in mid-air)."""
+    h0, w0 = depth.shape
+    w, h = size
+    if (w, h) == (w0, h0):
+        return rgb, depth, np.asarray(K, dtype=np.float64), masks
+    interp = cv2.INTER_AREA if w < w0 else cv2.INTER_LINEAR
+    rgb2 = cv2.resize(rgb, (w, h), interpolation=interp)
+    depth2 = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+    masks2 = tuple(cv2.resize(m, (w, h), interpolation=cv2.INTER_NEAREST) for m in masks)
+    return rgb2, depth2, resize_intrinsics(K, w / w0, h / h0), masks2
+
+
+def normals_from_xyz(xyz: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(H, W, 3) unit normals from an organised point map by central differences.
+
+    Normals point toward the camera (``n . p < 0``); where a neighbour is invalid the
+    one-sided difference is used, and where neither exists the viewing ray is used.
+    """
+    p = xyz.astype(np.float32)
+    v = valid
+    pad_p = np.pad(p, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    pad_v = np.pad(v, 1, mode="constant", constant_values=False)
+    right, left = pad_p[1:-1, 2:], pad_p[1:-1, :-2]
+    down, up = pad_p[2:, 1:-1], pad_p[:-2, 1:-1]
+    vr, vl, vd, vu = pad_v[1:-1, 2:], pad_v[1:-1, :-2], pad_v[2:, 1:-1], pad_v[:-2, 1:-1]
+    du = np.where(vr[..., None], right, p) - np.where(vl[..., None], left, p)
+    dv = np.where(vd[..., None], down, p) - np.where(vu[..., None], up, p)
+    n = np.cross(du, dv)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    ray = p / np.maximum(np.linalg.norm(p, axis=-1, keepdims=True), 1e-9)
+    ok = (norm[..., 0] > 1e-12) & v
+    n = np.where(ok[..., None], n / np.maximum(norm, 1e-12), -ray)
+    flip = np.sum(n * p, axis=-1) > 0
+    n[flip] *= -1
+    return n.astype(np.float32)
+
+
+def sample_pixels(valid: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    """(n,) flat indices of valid pixels in random order (with repetition when too few).
+
+    The order is random, so taking the first ``n / 4**i`` points is the random
+    sub-sampling RandLA-Net needs at each layer.
+    """
+    idx = np.flatnonzero(valid.ravel())
+    if idx.size == 0:
+        raise ValueError("no valid depth pixel to sample points from (empty depth)")
+    if idx.size >= n:
+        return rng.choice(idx, size=n, replace=False)
+    reps = rng.permutation(np.resize(rng.permutation(idx), n))
+    return reps
+
+
+def prepare_inputs(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: InputConfig,
+                   rng: np.random.Generator, label_maps: tuple[np.ndarray, ...] = ()) -> dict[str, np.ndarray]:
+    """Network inputs of one RGB-D frame.
+
+    ``rgb`` uint8 (H0, W0, 3) RGB, ``depth`` float32 (H0, W0) metres (0 invalid),
+    ``K`` (3, 3). ``label_maps`` (e.g. the instance mask) are resized with the image and
+    returned sampled at the points as ``label_maps`` (list of (N,) arrays).
+
+    Returns ``rgb`` float32 (3, H, W) in [0, 1], ``xyz_map`` float32 (3, H, W), ``cloud``
+    float32 (N, 9) = xyz, rgb, normal; ``choose`` int64 (N,) flat pixel indices;
+    ``intrinsics`` float32 (3, 3) of the resized image; ``valid`` bool (H, W).
+    """
+    rgb = np.asarray(rgb)
+    depth = np.asarray(depth, dtype=np.float32)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
+    if depth.ndim != 2 or depth.shape != rgb.shape[:2]:
+        raise ValueError(f"depth must be (H, W) matching rgb {rgb.shape[:2]}, got {depth.shape}")
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"intrinsics must be a finite 3x3 with positive focal lengths, got {K.tolist()}")
+    depth = np.where(np.isfinite(depth), depth, 0).astype(np.float32)
+    rgb, depth, K, label_maps = resize_rgbd(rgb, depth, K, cfg.image_size, label_maps)
+    valid = (depth >= cfg.min_depth) & (depth <= cfg.max_depth)
+    xyz = backproject(np.where(valid, depth, 0), K)
+    normals = normals_from_xyz(xyz, valid)
+    choose = sample_pixels(valid, cfg.n_points, rng)
+    rgb_f = rgb.astype(np.float32) / 255.0
+    flat_xyz = xyz.reshape(-1, 3)[choose]
+    cloud = np.concatenate([flat_xyz, rgb_f.reshape(-1, 3)[choose], normals.reshape(-1, 3)[choose]], axis=1)
+    out = {
+        "rgb": np.ascontiguousarray(rgb_f.transpose(2, 0, 1)),
+        "xyz_map": np.ascontiguousarray(xyz.transpose(2, 0, 1)),
+        "cloud": cloud.astype(np.float32),
+        "choose": choose.astype(np.int64),
+        "intrinsics": K.astype(np.float32),
+        "valid": valid,
+    }
+    if label_maps:
+        out["label_maps"] = [m.reshape(-1)[choose] for m in label_maps]  # type: ignore[assignment]
+    return out

@@ -1,0 +1,66 @@
+import numpy as np
+import pytest
+
+from data.conventions import backproject
+from data.sampling import InputConfig, normals_from_xyz, prepare_inputs, resize_intrinsics, sample_pixels
+
+
+def plane_depth(h, w, K, normal, d):
+    """Depth of the plane n.p = d seen by a pinhole camera."""
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones((h, w))], -1)
+    return (d / (rays @ normal)).astype(np.float32)
+
+
+def test_normals_of_a_tilted_plane_point_to_the_camera():
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    n = np.array([0.3, -0.2, -1.0])
+    n /= np.linalg.norm(n)
+    depth = plane_depth(48, 64, K, n, -1.0)
+    xyz = backproject(depth, K)
+    normals = normals_from_xyz(xyz, depth > 0)
+    np.testing.assert_allclose(normals.reshape(-1, 3), np.tile(n, (48 * 64, 1)), atol=1e-4)
+
+
+def test_prepare_inputs_shapes_and_consistency():
+    rng = np.random.default_rng(0)
+    h, w = 48, 64
+    K = np.array([[60.0, 0, 31.5], [0, 60.0, 23.5], [0, 0, 1]])
+    depth = np.full((h, w), 0.9, np.float32)
+    depth[:5] = 0  # invalid rows
+    rgb = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    mask = np.zeros((h, w), np.int32)
+    mask[20:30, 20:30] = 3
+    cfg = InputConfig(image_size=(32, 24), n_points=100)
+    out = prepare_inputs(rgb, depth, K, cfg, rng, label_maps=(mask,))
+    assert out["rgb"].shape == (3, 24, 32) and out["xyz_map"].shape == (3, 24, 32)
+    assert out["cloud"].shape == (100, 9) and out["choose"].shape == (100,)
+    assert len(set(out["choose"].tolist())) == 100  # no repetition when enough pixels
+    # every point is the xyz-map value at its pixel, with the pixel's colour
+    xyz = out["xyz_map"].reshape(3, -1).T
+    np.testing.assert_allclose(out["cloud"][:, :3], xyz[out["choose"]])
+    np.testing.assert_allclose(out["cloud"][:, 3:6], out["rgb"].reshape(3, -1).T[out["choose"]])
+    assert (out["cloud"][:, 2] == pytest.approx(0.9))
+    # the resized intrinsics back-project the pixel to the right ray
+    K2 = out["intrinsics"]
+    np.testing.assert_allclose(K2, resize_intrinsics(K, 0.5, 0.5), rtol=1e-6)
+    assert out["label_maps"][0].shape == (100,)
+    v, u = np.divmod(out["choose"], 32)
+    np.testing.assert_allclose(out["cloud"][:, 0], (u - K2[0, 2]) / K2[0, 0] * 0.9, rtol=1e-5, atol=1e-6)
+
+
+def test_too_few_pixels_repeat_and_empty_depth_raises():
+    rng = np.random.default_rng(1)
+    valid = np.zeros((10, 10), bool)
+    valid[2, 3] = valid[5, 5] = True
+    idx = sample_pixels(valid, 8, rng)
+    assert set(idx.tolist()) == {23, 55}
+    with pytest.raises(ValueError, match="empty depth"):
+        sample_pixels(np.zeros((4, 4), bool), 8, rng)
+    K = np.eye(3)
+    with pytest.raises(ValueError, match="rgb must be uint8"):
+        prepare_inputs(np.zeros((4, 4, 3)), np.ones((4, 4)), K, InputConfig((8, 8), 4), rng)
+    with pytest.raises(ValueError, match="matching rgb"):
+        prepare_inputs(np.zeros((4, 4, 3), np.uint8), np.ones((4, 5)), K, InputConfig((8, 8), 4), rng)
+    with pytest.raises(ValueError, match="positive focal"):
+        prepare_inputs(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4)), np.zeros((3, 3)), InputConfig((8, 8), 4), rng)
