@@ -1,0 +1,32 @@
+"""Shared fixtures: a small procedural object database and a stable scene built from it.
+
+Built once per test session under pytest's temporary folder, so tests never depend on
+(or write into) the user's cache.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+# Tests run on the CPU renderer and must not spread over all cores of a CI machine.
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+SMALL_COUNTS = {"bottle": (3, 2), "bowl": (3, 2), "can": (3, 2), "mug": (3, 2)}
+
+
+@pytest.fixture(scope="session")
+def small_db(tmp_path_factory):
+    from data.objects.database import ObjectDatabase
+
+    root = tmp_path_factory.mktemp("objects") / "procedural-small"
+    return ObjectDatabase.build_procedural(root, seed=0, counts=SMALL_COUNTS, progress=False)
+
+
+@pytest.fixture(scope="session")
+def small_scene(small_db):
+    from data.scenes import SamplerConfig, SceneSampler
+
+    sampler = SceneSampler(small_db, SamplerConfig(min_objects=5, max_objects=7))
+    return sampler.sample_set("test", 0, seed=0, models="all")
