@@ -18,11 +18,13 @@ Turns a clean rendered depth image (float metres, 0 = invalid) into a Kinect-lik
 5. **Final noise**: ``(35130 / round(35130 / round(100 z) + n / 6 + 0.5)) / 100`` with
    ``n = rng.normal(size=(H, W))`` drawn after the shifts; invalid stays 0.
 
-:func:`add_kinect_noise` (numpy + OpenCV, about 100x faster) and
-:func:`add_kinect_noise_reference` (the sequential loops, the executable spec) give
-bit-identical results for the same input and generator state;
-:func:`add_kinect_noise_torch` is the batched torch version (own draws; bit-identical to
-numpy on the same draws). Constants live in :class:`KinectNoiseParams`.
+:func:`add_kinect_noise` (compiled numba kernels, about 100x faster; a vectorised numpy +
+OpenCV twin is kept as a cross-check) and :func:`add_kinect_noise_reference` (the
+sequential loops, the executable spec) give bit-identical results for the same input and
+generator state; :func:`add_kinect_noise_torch` is the batched torch version for the
+training device (torch's own draws; bit-identical to numpy on the same draws). Constants
+live in :class:`KinectNoiseParams`; for a rendering camera with intrinsics ``K`` use
+``focal_baseline = K[0, 0] * 0.075``.
 
 The one deliberate difference from the original algorithm
 ----------------------------------------------------------

@@ -1,6 +1,9 @@
-"""SimKinect, vectorised with numpy and OpenCV: bit-identical to the reference loops.
+"""SimKinect, fast: bit-identical to the reference loops, about 100x quicker.
 
-``filterDisp`` is recast as gathers over the precomputed :class:`FilterPlan`:
+Two implementations of the same arithmetic: compiled kernels (:mod:`data.simkinect.kernels`,
+numba; used by :func:`add_kinect_noise`) and vectorised numpy + OpenCV
+(:func:`noise_from_draws_numpy`, kept as a cross-check and as the blueprint of the torch
+version). ``filterDisp`` is recast over the precomputed :class:`FilterPlan`:
 
 * acceptance of a window depends only on the input disparity, never on the fill, so
   all windows are tested at once; window sums of mass, valid count and disparity come
@@ -10,8 +13,9 @@
 
 Exactness: the filter works on ``disp8 = disparity * disparity_steps``, integers stored
 as float64. Scaling by a power of two commutes with IEEE rounding, so every comparison
-gives the same answer as the reference's, and the sums of integers are exact in any
-order while they stay below 2**53 (checked; an int64 path takes over beyond).
+gives the same answer as the reference's, and sums of these integers are exact in any
+order: int64 in the kernels; float64 in the numpy path while below 2**53 (checked, with
+an int64 fallback beyond).
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from data.simkinect.params import KinectNoiseParams, checked_depth, resolve_params
+from data.simkinect.params import KinectNoiseParams, checked_depth, resolve_params, validated_depth
 from data.simkinect.pattern import dot_pattern
 from data.simkinect.plan import FilterPlan, filter_plan
 
@@ -42,15 +46,87 @@ def add_kinect_noise(
     and negative depths count as invalid. Keyword overrides go to :class:`KinectNoiseParams`.
     """
     p = resolve_params(params, overrides)
-    clean = checked_depth(depth)
-    h, w = clean.shape
-    # standard_normal * std is what normal(0, std) computes, without its per-element
-    # loc/scale broadcasting (about 20 % faster).
+    arr = validated_depth(depth)
+    h, w = arr.shape
+    # standard_normal * std is what normal(0, std) computes (0 + std * x), without its
+    # per-element loc/scale broadcasting (about 20 % faster); the kernel scales and casts.
     shifts = rng.standard_normal((h, w, 2))
-    shifts *= p.shift_std
-    shifts32 = shifts.astype(np.float32)
     noise = rng.standard_normal((h, w))
-    return noise_from_draws(clean, shifts32, noise, p)
+    return _compiled_model(arr, shifts, noise, p, p.shift_std)
+
+
+def noise_from_draws(
+    depth: np.ndarray,
+    shifts: np.ndarray,
+    noise: np.ndarray,
+    p: KinectNoiseParams,
+    shift_scale: float = 1.0,
+) -> np.ndarray:
+    """The model on pre-drawn noise, compiled: ``depth`` (H, W) float m; ``shifts``
+    (H, W, 2) px (x, y), used as ``float32(shifts * shift_scale)``; ``noise`` (H, W)
+    float64 standard normal. Returns (H, W) float32 metres."""
+    return _compiled_model(validated_depth(depth), shifts, noise, p, shift_scale)
+
+
+def _compiled_model(
+    depth: np.ndarray, shifts: np.ndarray, noise: np.ndarray, p: KinectNoiseParams, shift_scale: float
+) -> np.ndarray:
+    from data.simkinect import kernels  # numba compiles (or loads its cache) on first use
+
+    h, w = depth.shape
+    if shifts.shape != (h, w, 2) or noise.shape != (h, w):
+        raise ValueError(f"draws of shapes {shifts.shape} and {noise.shape} do not fit a {h}x{w} image")
+    plan = filter_plan(h, w, p.window, float(p.weight_scale), p.fill_radius_sq)
+    steps = float(p.disparity_steps)
+    padded = np.empty((h + 2, w + 2))
+    if depth.dtype in (np.float32, np.float64):
+        kernels.pad_kernel(depth, padded)
+    else:  # float16 / longdouble: no compiled specialisation
+        padded[...] = 0.0
+        padded[:h, :w] = checked_depth(depth)
+    disp8 = np.empty((h, w))
+    valid = np.empty((h, w), np.uint8)
+    kernels.disparity_kernel(
+        padded,
+        np.ascontiguousarray(shifts),
+        float(shift_scale),
+        p.focal_baseline * steps,
+        p.depth_epsilon,
+        p.invalid_disparity * steps,
+        disp8,
+        valid,
+    )
+    per_dot = np.empty(plan.n_windows + 1)
+    kernels.accept_kernel(
+        disp8,
+        valid,
+        dot_pattern(h, w),
+        plan.centre,
+        plan.corners,
+        plan.dot_index,
+        plan.dot_start,
+        plan.dot_mass,
+        plan.dot_weight,
+        plan.total_mass,
+        float(p.dot_ratio),
+        p.inlier_distance * steps,
+        float(p.focal_baseline),
+        steps,
+        float(p.noise_numerator),
+        float(p.noise_depth_scale),
+        per_dot,
+    )
+    out = np.empty(h * w, np.float32)
+    kernels.fill_noise_kernel(
+        per_dot,
+        plan.fill,
+        np.ascontiguousarray(noise, dtype=np.float64).reshape(-1),
+        float(p.noise_std),
+        float(p.noise_numerator),
+        float(p.noise_depth_scale),
+        out,
+    )
+    return out.reshape(h, w)
 
 
 @functools.lru_cache(maxsize=8)
@@ -72,12 +148,10 @@ def shifted_depth(depth: np.ndarray, shifts: np.ndarray) -> np.ndarray:
     return cv2.remap(depth, maps, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
 
 
-def noise_from_draws(
+def noise_from_draws_numpy(
     depth: np.ndarray, shifts: np.ndarray, noise: np.ndarray, p: KinectNoiseParams
 ) -> np.ndarray:
-    """The model on pre-drawn noise: ``depth`` (H, W) float64 m, already checked;
-    ``shifts`` (H, W, 2) float32 px (x, y); ``noise`` (H, W) float64 standard normal.
-    Returns (H, W) float32 metres."""
+    """:func:`noise_from_draws` in vectorised numpy + OpenCV, for float32 ``shifts``."""
     h, w = depth.shape
     plan = filter_plan(h, w, p.window, float(p.weight_scale), p.fill_radius_sq)
     steps = float(p.disparity_steps)

@@ -109,10 +109,10 @@ def resolve_params(params: KinectNoiseParams | None, overrides: dict[str, Any]) 
     return dataclasses.replace(base, **overrides)
 
 
-def checked_depth(depth: Any, name: str = "depth") -> np.ndarray:
-    """float64 copy of an (H, W) float depth image (m) with NaN, inf and negatives set to 0.
+def validated_depth(depth: Any, name: str = "depth") -> np.ndarray:
+    """``depth`` as an array after checking it is a non-empty 2-D floating-point image.
 
-    Raises ``ValueError`` for anything but a non-empty 2-D floating-point array.
+    Raises ``ValueError`` naming the problem (shape, dtype or size); values are not touched.
     """
     arr = np.asarray(depth)
     if arr.ndim != 2:
@@ -125,6 +125,14 @@ def checked_depth(depth: Any, name: str = "depth") -> np.ndarray:
     h, w = arr.shape
     if h == 0 or w == 0 or h > MAX_SIDE or w > MAX_SIDE:
         raise ValueError(f"{name} must be between 1x1 and {MAX_SIDE}x{MAX_SIDE} pixels, got {h}x{w}")
-    out = arr.astype(np.float64)
+    return arr
+
+
+def checked_depth(depth: Any, name: str = "depth") -> np.ndarray:
+    """float64 copy of an (H, W) float depth image (m) with NaN, inf and negatives set to 0.
+
+    Raises ``ValueError`` for anything but a non-empty 2-D floating-point array.
+    """
+    out = validated_depth(depth, name).astype(np.float64)
     out[~(out >= 0) | ~np.isfinite(out)] = 0.0  # NaN fails >= 0
     return out

@@ -42,7 +42,7 @@ class FilterPlan:
     total_mass: np.ndarray
     """(K,) int64 sum of the pattern over each window."""
     fill: np.ndarray
-    """(F, P) int64 candidate windows of each pixel, best first: nearest dot within
+    """(F, P) int32 candidate windows of each pixel, best first: nearest dot within
     ``fill_radius_sq``, ties to the dot first in raster order; K pads."""
 
     @property
@@ -130,6 +130,6 @@ def _fill_candidates(height: int, width: int, cy: np.ndarray, cx: np.ndarray, ra
     n_fill = max(int(per_pixel.max(initial=0)), 1)
     first = np.concatenate([[0], np.cumsum(per_pixel)[:-1]])
     slot = np.arange(pix.size) - first[pix]
-    fill = np.full((n_fill, n_pix), k, np.int64)
+    fill = np.full((n_fill, n_pix), k, np.int32)
     fill[slot, pix] = win
     return fill

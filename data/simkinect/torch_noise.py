@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -94,19 +95,20 @@ def remap_bilinear_like_cv2(depth: Tensor, shifts: Tensor) -> Tensor:
 def _plan_tensors(h: int, w: int, window: int, weight_scale: float, fill_radius_sq: int, device: str) -> dict:
     plan = filter_plan(h, w, window, weight_scale, fill_radius_sq)
     dev = torch.device(device)
-    t = {
-        name: torch.from_numpy(getattr(plan, name).copy()).to(dev)
-        for name in (
-            "centre",
-            "corners",
-            "dot_index",
-            "dot_window",
-            "dot_mass",
-            "dot_weight",
-            "total_mass",
-            "fill",
-        )
-    }
+    t = {}
+    for name in (
+        "centre",
+        "corners",
+        "dot_index",
+        "dot_window",
+        "dot_mass",
+        "dot_weight",
+        "total_mass",
+        "fill",
+    ):
+        array = getattr(plan, name)
+        wide = np.int64 if np.issubdtype(array.dtype, np.integer) else np.float64  # index with int64
+        t[name] = torch.from_numpy(array.astype(wide)).to(dev)
     t["pattern"] = torch.from_numpy(dot_pattern(h, w).astype("int64")).to(dev)
     t["n_windows"] = plan.n_windows
     return t

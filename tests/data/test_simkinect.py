@@ -18,7 +18,7 @@ from data.simkinect import (
     add_kinect_noise_torch,
     dot_pattern,
 )
-from data.simkinect.fast import noise_from_draws
+from data.simkinect.fast import noise_from_draws, noise_from_draws_numpy
 from data.simkinect.params import checked_depth
 from data.simkinect.pattern import (
     BRIGHT_DOT_VALUE,
@@ -201,6 +201,30 @@ def test_fast_matches_reference_full_frame():
     d = _scene("sphere", 480, 640, rng)
     d[_scene("holes", 480, 640, rng) == 0] = 0
     _assert_identical(d, seed=42)
+
+
+def test_vectorised_numpy_path_matches_compiled_path():
+    p = KinectNoiseParams()
+    rng = np.random.default_rng(77)
+    for kind, (h, w) in zip(KINDS, SIZES + SIZES[:2], strict=True):
+        depth = checked_depth(_scene(kind, h, w, rng))
+        shifts = rng.normal(0, 0.5, (h, w, 2)).astype(np.float32)
+        noise = rng.normal(size=(h, w))
+        compiled = noise_from_draws(depth, shifts, noise, p)
+        assert np.array_equal(noise_from_draws_numpy(depth, shifts, noise, p), compiled), kind
+
+
+def test_float16_and_float64_inputs_are_accepted():
+    d = _scene("sphere", 50, 60, np.random.default_rng(1))
+    out16 = _assert_identical(d.astype(np.float16), seed=2)
+    out64 = _assert_identical(d.astype(np.float64), seed=2)
+    assert out16.dtype == out64.dtype == np.float32
+    assert np.array_equal(out64, add_kinect_noise(d, np.random.default_rng(2)))  # float32 input exact in f64
+
+
+def test_pre_drawn_noise_of_wrong_shape_is_rejected():
+    with pytest.raises(ValueError, match="do not fit a 20x30 image"):
+        noise_from_draws(np.ones((20, 30)), np.zeros((20, 31, 2)), np.zeros((20, 30)), KinectNoiseParams())
 
 
 # --------------------------------------------------------------------------- the reference itself
