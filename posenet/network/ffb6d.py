@@ -184,10 +184,10 @@ class FFB6D(nn.Module):
 
         rgb_enc_ch = (w_ch[0], w_ch[1], w_ch[3], cfg.psp_channels)
         pt_enc_ch = self.points.encoder_channels
-        self.encoder_fusion = nn.ModuleList(BidirectionalFusion(r, p) for r, p in zip(rgb_enc_ch, pt_enc_ch))
+        self.encoder_fusion = nn.ModuleList(BidirectionalFusion(r, p) for r, p in zip(rgb_enc_ch, pt_enc_ch, strict=True))
         rgb_dec_ch = self.rgb_decoder.out_channels[:3]
         pt_dec_ch = self.points.decoder_channels[:3]
-        self.decoder_fusion = nn.ModuleList(BidirectionalFusion(r, p) for r, p in zip(rgb_dec_ch, pt_dec_ch))
+        self.decoder_fusion = nn.ModuleList(BidirectionalFusion(r, p) for r, p in zip(rgb_dec_ch, pt_dec_ch, strict=True))
 
         feat_ch = self.points.decoder_channels[3] + self.rgb_decoder.out_channels[3]
         self.heads = PoseHeads(feat_ch, cfg.num_classes, cfg.num_keypoints, cfg.head_width, cfg.head_layers)

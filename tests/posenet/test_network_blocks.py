@@ -37,7 +37,7 @@ def test_resnet_encoder_shapes(B: int, H: int, W: int) -> None:
     enc = ResNetEncoder(width=8, blocks=(2, 1, 1, 1))
     feats = enc(torch.randn(B, 3, H, W))
     assert enc.stage_channels == (8, 16, 32, 64)
-    for f, c, s in zip(feats, enc.stage_channels, (4, 8, 8, 8)):
+    for f, c, s in zip(feats, enc.stage_channels, (4, 8, 8, 8), strict=True):
         assert f.shape == (B, c, math.ceil(H / s), math.ceil(W / s))
 
 

@@ -19,6 +19,16 @@ from posenet.network.neighbors import (
 from posenet.network.resnet import ResNetEncoder
 
 
+@pytest.fixture(autouse=True)
+def _single_thread():
+    """One intra-op thread: on a shared 2-core machine, two spinning OpenMP threads that
+    compete with other processes make small tensor ops 10-100x slower."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def brute_knn(query: np.ndarray, ref: np.ndarray, k: int, valid: np.ndarray | None = None):
     """Sorted distances (Q, k) and the distance matrix (float64), one query at a time."""
     d = np.sqrt(((query[:, None, :] - ref[None, :, :]) ** 2).sum(-1))
@@ -117,7 +127,7 @@ def test_pixel_grids_match_encoder_feature_maps(H: int, W: int) -> None:
     enc = ResNetEncoder(width=4, blocks=(1, 1, 1, 1)).eval()
     with torch.no_grad():
         feats = enc(torch.zeros(1, 3, H, W))
-    for f, s in zip(feats, (4, 8, 8, 8)):
+    for f, s in zip(feats, (4, 8, 8, 8), strict=True):
         pts, valid = pixel_grid_xyz(xyz, s)
         assert pts.shape[1] == f.shape[2] * f.shape[3] == math.ceil(H / s) * math.ceil(W / s)
         assert valid.all()
