@@ -34,8 +34,9 @@ def physics_scene(timestep: float = 1 / 500) -> sapien.Scene:
 
 
 @pytest.fixture(scope="module")
-def assets() -> PandaAssets:
-    return PandaAssets.ensure()
+def assets(tmp_path_factory) -> PandaAssets:
+    # built under pytest's temporary folder: tests never write into the user's cache
+    return PandaAssets.ensure(cache_root=tmp_path_factory.mktemp("robot"))
 
 
 @pytest.fixture(scope="module")
@@ -105,9 +106,9 @@ def test_inertias_are_physical(assets):
 # ----------------------------------------------------------------------------- loading
 
 
-def test_loads_in_a_physics_only_scene_with_fixed_base_and_drives():
+def test_loads_in_a_physics_only_scene_with_fixed_base_and_drives(assets):
     scene = physics_scene()
-    robot = load_panda(scene)
+    robot = load_panda(scene, assets=assets)
     assert [j.name for j in robot.articulation.active_joints] == list(ARM_JOINTS + FINGER_JOINTS)
     assert robot.articulation.links[0].joint.type == "fixed"
     assert np.allclose(robot.get_qpos(), RobotConfig().rest_qpos, atol=1e-6)
@@ -128,19 +129,19 @@ def test_loads_in_a_physics_only_scene_with_fixed_base_and_drives():
     assert np.allclose(robot.link_pose("panda_link0"), RobotConfig().base_pose, atol=1e-6)
 
 
-def test_bad_input_is_rejected():
+def test_bad_input_is_rejected(assets):
     with pytest.raises(ValueError, match="rest_qpos"):
         RobotConfig(rest_qpos=(0.0,) * 7)
     with pytest.raises(ValueError, match="finger"):
         RobotConfig(rest_qpos=(0.0,) * 7 + (0.05, 0.05))
-    robot = load_panda(physics_scene())
+    robot = load_panda(physics_scene(), assets=assets)
     with pytest.raises(ValueError, match="9 values"):
         robot.set_qpos(np.zeros(7))
     with pytest.raises(ValueError, match="no link"):
         robot.link_pose("panda_link9")
 
 
-def test_sapien_and_mplib_kinematics_agree(planner):
+def test_sapien_and_mplib_kinematics_agree(planner, assets):
     """FK of hand, TCP, fingers and an arm link: SAPIEN (PhysX) vs MPlib's Pinocchio model.
 
     SAPIEN keeps poses and joint frames in float32; its rounding along the ten-link chain
@@ -148,7 +149,7 @@ def test_sapien_and_mplib_kinematics_agree(planner):
     positions meet 1e-6 m. A real mismatch (a joint axis, the TCP offset) is >= 1e-4.
     """
     scene = physics_scene()
-    robot = load_panda(scene, config=OFFSET_CONFIG)
+    robot = load_panda(scene, config=OFFSET_CONFIG, assets=assets)
     rng = np.random.default_rng(7)
     limits = planner.planner.joint_limits
     worst_t = worst_r = 0.0
@@ -163,8 +164,8 @@ def test_sapien_and_mplib_kinematics_agree(planner):
     assert worst_r < 5e-6
 
 
-def test_tcp_is_the_measured_centre_of_the_finger_pads():
-    robot = load_panda(physics_scene())
+def test_tcp_is_the_measured_centre_of_the_finger_pads(assets):
+    robot = load_panda(physics_scene(), assets=assets)
     for opening in (0.0, 0.02, 0.08):
         q = np.array(RobotConfig().rest_qpos)
         q[7:] = opening / 2
@@ -231,8 +232,8 @@ def _hold(robot, steps: int, compensate: bool) -> float:
     return float(np.abs(robot.get_qpos() - q0).max())
 
 
-def test_pd_with_gravity_compensation_holds_the_rest_pose():
-    robot = load_panda(physics_scene())
+def test_pd_with_gravity_compensation_holds_the_rest_pose(assets):
+    robot = load_panda(physics_scene(), assets=assets)
     drift = _hold(robot, 1000, compensate=True)  # 2 s
     assert drift < 1e-4
     assert np.linalg.norm(robot.get_qvel()) < 1e-3
@@ -241,8 +242,8 @@ def test_pd_with_gravity_compensation_holds_the_rest_pose():
     assert _hold(robot, 1000, compensate=False) > 1e-2
 
 
-def test_pd_tracks_a_new_target():
-    robot = load_panda(physics_scene())
+def test_pd_tracks_a_new_target(assets):
+    robot = load_panda(physics_scene(), assets=assets)
     target = np.array(RobotConfig().rest_qpos)
     target[:7] += np.array([0.3, -0.2, 0.2, 0.3, -0.3, 0.2, 0.4])
     robot.set_arm_target(target[:7])
@@ -259,7 +260,7 @@ def test_pd_tracks_a_new_target():
 
 @pytest.mark.render
 @pytest.mark.slow
-def test_cameras_render_rgbd_and_segmentation():
+def test_cameras_render_rgbd_and_segmentation(assets):
     from data.conventions import configure_cpu_vulkan
 
     configure_cpu_vulkan()
@@ -276,7 +277,7 @@ def test_cameras_render_rgbd_and_segmentation():
     builder.add_box_visual(half_size=[0.6, 0.5, 0.025], material=[0.5, 0.4, 0.3])
     table = builder.build_static("table")
     table.set_pose(sapien.Pose([0, 0, -0.025]))
-    robot = load_panda(scene, config=cfg)
+    robot = load_panda(scene, config=cfg, assets=assets)
     assert set(robot.cameras) == {"shoulder", "gripper"}
     for name, cam in robot.cameras.items():
         obs = cam.capture()
