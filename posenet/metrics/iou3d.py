@@ -33,7 +33,8 @@ Symmetry
 --------
 With ``symmetric=True`` (bottle, bowl, can; a mug whose handle is not visible) every mode
 takes, as NOCS does, the maximum over box 1 rotated about its own y axis,
-``sRT_1 @ Ry(2 pi i / 20)`` for ``i = 0 .. 19``. The maximum over this 18-degree grid is a
+``sRT_1 @ Ry(2 pi i / 20)`` for ``i = 0 .. 19`` (for the exact and aabb modes, ``i`` and
+``i + 10`` give the same box, so only 10 are evaluated). The maximum over this 18-degree grid is a
 lower bound of the maximum over all angles; keeping NOCS's grid for the exact and aabb modes
 too makes the three modes differ only in how one pair of boxes is measured. In NOCS's
 evaluation box 1 is the prediction and box 2 the ground truth.
@@ -61,7 +62,7 @@ corner coordinate of the pair. Rounding in the plane tests is ~1e-16 of that sca
 only decides genuinely coplanar faces; the volume error it can introduce is of the same
 relative size."""
 
-_CHUNK = 2048  # pairs per vectorised pass: bounded memory, cache-friendly arrays
+_CHUNK = 512  # pairs per vectorised pass: arrays stay in cache, memory stays bounded
 
 
 def iou_3d(
@@ -125,7 +126,7 @@ def symmetry_rotations(steps: int = SYMMETRY_STEPS) -> np.ndarray:
 def box_corners_batch(sRT: np.ndarray, scales: np.ndarray) -> np.ndarray:
     """(N, 8, 3) camera-frame corners, NOCS order, of boxes ``sRT (N, 4, 4)``, ``scales (N, 3)``."""
     local = NOCS_CORNER_SIGNS[None] * (scales[:, None, :] / 2.0)
-    return np.einsum("nij,nkj->nki", sRT[:, :3, :3], local) + sRT[:, None, :3, 3]
+    return local @ np.swapaxes(sRT[:, :3, :3], 1, 2) + sRT[:, None, :3, 3]
 
 
 # --------------------------------------------------------------------------- dispatch
@@ -142,8 +143,13 @@ def _iou_batch_checked(sRT_1, scales_1, sRT_2, scales_2, mode: str, sym: np.ndar
     if np.any(sym):
         idx = np.flatnonzero(sym)
         rots = symmetry_rotations()
+        if mode != "nocs":
+            # A box is unchanged as a set by a half turn about its own y axis, so rotations i
+            # and i + 10 of the 20 give the same box: the set-based modes need only the first
+            # half. NOCS's formula pairs corners by index, so it gets all 20.
+            rots = rots[: SYMMETRY_STEPS // 2]
         k = len(rots)
-        rotated = np.einsum("nij,rjk->nrik", sRT_1[idx], rots).reshape(-1, 4, 4)
+        rotated = (sRT_1[idx][:, None] @ rots[None]).reshape(-1, 4, 4)
         vals = fn(
             rotated,
             np.repeat(scales_1[idx], k, axis=0),
@@ -301,8 +307,8 @@ def _iou_exact(sRT_1, scales_1, sRT_2, scales_2) -> np.ndarray:
     # Centre each pair on the midpoint of its box centres before building corners, so the
     # clipping works with coordinates of the size of the boxes, not of the camera distance.
     half = 0.5 * (sRT_1[:, :3, 3] - sRT_2[:, :3, 3])
-    local1 = np.einsum("nij,nkj->nki", sRT_1[:, :3, :3], NOCS_CORNER_SIGNS[None] * (scales_1[:, None] / 2))
-    local2 = np.einsum("nij,nkj->nki", sRT_2[:, :3, :3], NOCS_CORNER_SIGNS[None] * (scales_2[:, None] / 2))
+    local1 = (NOCS_CORNER_SIGNS[None] * (scales_1[:, None] / 2)) @ np.swapaxes(sRT_1[:, :3, :3], 1, 2)
+    local2 = (NOCS_CORNER_SIGNS[None] * (scales_2[:, None] / 2)) @ np.swapaxes(sRT_2[:, :3, :3], 1, 2)
     c1 = local1 + half[:, None]
     c2 = local2 - half[:, None]
     scale = np.maximum(np.abs(c1).max(axis=(1, 2)), np.abs(c2).max(axis=(1, 2)))

@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 
 from data.conventions import ALWAYS_SYMMETRIC_CLASS_IDS, MUG_CLASS_ID
-from posenet.metrics.checks import as_float_array, check_batch_lengths, check_scales, check_similarity
+from posenet.metrics.checks import check_batch_lengths, check_scales, check_similarity
 
 
 class PoseErrors(NamedTuple):
@@ -39,8 +39,10 @@ class PoseErrors(NamedTuple):
 def symmetric_mask(class_ids: np.ndarray, handle_visible: np.ndarray) -> np.ndarray:
     """(N,) bool: pose defined only up to a rotation about canonical y (NOCS's rule)."""
     class_ids = np.asarray(class_ids)
-    always = np.isin(class_ids, list(ALWAYS_SYMMETRIC_CLASS_IDS))
-    return always | ((class_ids == MUG_CLASS_ID) & ~np.asarray(handle_visible, dtype=bool))
+    sym = (class_ids == MUG_CLASS_ID) & ~np.asarray(handle_visible, dtype=bool)
+    for c in ALWAYS_SYMMETRIC_CLASS_IDS:  # a loop of three compares beats np.isin on short arrays
+        sym = sym | (class_ids == c)
+    return sym
 
 
 def pose_errors(

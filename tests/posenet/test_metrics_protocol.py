@@ -40,7 +40,7 @@ def random_frames(seed: int, n_frames: int = 25, score_levels: int | None = None
         m = int(rng.integers(0, 5)) if f % 7 else 0  # every 7th frame has no ground truth
         gt_cls = rng.choice(CLASSES, m)
         gt_RT, gt_sc = [], []
-        for i in range(m):
+        for _ in range(m):
             R = Rotation.random(random_state=int(rng.integers(1 << 30))).as_matrix()
             t = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.2, 0.2), rng.uniform(0.6, 1.0)])
             sc = rng.uniform(0.3, 1.0, 3)
