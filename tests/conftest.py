@@ -30,3 +30,23 @@ def small_scene(small_db):
 
     sampler = SceneSampler(small_db, SamplerConfig(min_objects=5, max_objects=7))
     return sampler.sample_set("test", 0, seed=0, models="all")
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory, small_db):
+    """A generated dataset: 2 train scenes x 4 views and 1 test scene x 2 views, 160x120,
+    with SimKinect depth. Returns the dataset root (``<root>/train``, ``<root>/test``)."""
+    from data.config import DatasetConfig, from_dict
+    from data.generate import generate
+
+    cfg = from_dict(DatasetConfig, {
+        "seed": 5,
+        "objects": {"root": str(small_db.root)},
+        "sampler": {"min_objects": 5, "max_objects": 6},
+        "sets": {"train": {"count": 2, "models": "train", "views": [0, 120, 600, 1000]},
+                 "test": {"count": 1, "models": "test", "views": [0, 500]}},
+        "render": {"width": 160, "height": 120},
+    }, "tiny_dataset")
+    root = tmp_path_factory.mktemp("tiny_dataset")
+    generate(cfg, root, progress=False)
+    return root

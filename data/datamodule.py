@@ -1,0 +1,234 @@
+"""``PoseDataModule``: frames on disk -> batches for FFB6D-8OBB.
+
+Per sample (see :func:`data.sampling.prepare_inputs` for the inputs):
+
+* ``rgb`` (3, H, W), ``xyz_map`` (3, H, W), ``cloud`` (N, 9), ``choose`` (N,), ``intrinsics``;
+* ``labels`` (N,) class id per point (0 background), ``instance_labels`` (N,);
+* ``ctr_offsets`` (N, 3) = point - box centre and ``kp_offsets`` (N, 8, 3) = point -
+  corner_k (NOCS corner order), zero on background: a vote is ``point - offset``;
+* ``gt_class_ids`` (M,), ``gt_sRT`` (M, 4, 4), ``gt_scales`` (M, 3), ``gt_handle_visible``
+  (M,), ``gt_instance_ids`` (M,), padded to ``max_instances`` with class 0;
+* ``frame_id`` (str) and ``frame_index`` (int).
+
+Depth: ``depth="clean"`` uses the rendered depth, ``"noisy"`` the stored SimKinect depth
+(``{id}_depth_noisy.png``), ``"simkinect"`` draws fresh SimKinect noise per sample
+(on-the-fly augmentation). Labels come from the clean render in every case; points whose
+noisy depth is invalid are simply not sampled.
+
+Randomness: the point sample of item ``i`` in epoch ``e`` is drawn from
+``default_rng([seed, e, i])``, so runs are reproducible under any number of workers and
+under DDP (Lightning's distributed sampler shards the indices).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from data.conventions import box_corners
+from data.datasets import FrameDataset, Layout
+from data.nocs_format import Frame
+from data.sampling import InputConfig, prepare_inputs
+
+log = logging.getLogger(__name__)
+
+DepthSource = Literal["clean", "noisy", "simkinect"]
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """How frames become samples: network inputs plus the label options."""
+
+    inputs: InputConfig = InputConfig()
+    max_instances: int = 16
+    depth: DepthSource = "clean"
+
+
+def instance_targets(frame: Frame, inst_labels: np.ndarray, xyz: np.ndarray,
+                     max_instances: int) -> dict[str, np.ndarray]:
+    """Per-point semantic labels and offsets plus padded GT poses of one frame.
+
+    ``inst_labels`` (N,) are the instance ids of the sampled points, ``xyz`` (N, 3) their
+    camera-frame positions (metres).
+    """
+    n = len(inst_labels)
+    labels = np.zeros(n, dtype=np.int64)
+    ctr = np.zeros((n, 3), dtype=np.float32)
+    kp = np.zeros((n, 8, 3), dtype=np.float32)
+    m = max_instances
+    gt_cls = np.zeros(m, dtype=np.int64)
+    gt_sRT = np.tile(np.eye(4, dtype=np.float32), (m, 1, 1))
+    gt_scales = np.zeros((m, 3), dtype=np.float32)
+    gt_handle = np.zeros(m, dtype=bool)
+    gt_ids = np.zeros(m, dtype=np.int64)
+    if len(frame.instances) > m:
+        raise ValueError(f"frame {frame.frame_id}: {len(frame.instances)} instances exceed max_instances={m}")
+    inst_out = np.zeros(n, dtype=np.int64)
+    for k, inst in enumerate(frame.instances):
+        gt_cls[k], gt_ids[k], gt_handle[k] = inst.class_id, inst.instance_id, inst.handle_visible
+        gt_sRT[k] = inst.sRT
+        gt_scales[k] = inst.scales
+        sel = inst_labels == inst.instance_id
+        if not sel.any():
+            continue
+        labels[sel] = inst.class_id
+        inst_out[sel] = inst.instance_id
+        corners = (inst.sRT[:3, :3] @ box_corners(inst.scales).T).T + inst.sRT[:3, 3]
+        ctr[sel] = xyz[sel] - inst.sRT[:3, 3]
+        kp[sel] = xyz[sel][:, None, :] - corners[None, :, :]
+    return {
+        "labels": labels,
+        "instance_labels": inst_out,
+        "ctr_offsets": ctr,
+        "kp_offsets": kp,
+        "gt_class_ids": gt_cls,
+        "gt_sRT": gt_sRT,
+        "gt_scales": gt_scales,
+        "gt_handle_visible": gt_handle,
+        "gt_instance_ids": gt_ids,
+    }
+
+
+class PoseDataset(Dataset):
+    """Samples for the pose network built from a :class:`~data.datasets.FrameDataset`."""
+
+    def __init__(self, frames: FrameDataset, cfg: SampleConfig = SampleConfig(), *, seed: int = 0,
+                 deterministic: bool = False) -> None:
+        self.frames = frames
+        self.cfg = cfg
+        self.seed = seed
+        self.deterministic = deterministic
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        """Called each epoch for a fresh point sample (ignored when deterministic)."""
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def _depth(self, frame: Frame, rng: np.random.Generator) -> np.ndarray:
+        if self.cfg.depth == "clean":
+            return frame.depth
+        if self.cfg.depth == "noisy":
+            if frame.depth_noisy is None:
+                raise ValueError(f"frame {frame.frame_id}: depth='noisy' but no _depth_noisy.png was generated")
+            return frame.depth_noisy
+        from data.simkinect import add_kinect_noise
+
+        return add_kinect_noise(frame.depth, rng, focal_baseline=float(frame.intrinsics[0, 0]) * 0.075)
+
+    def __getitem__(self, i: int) -> dict[str, Any]:
+        frame = self.frames[i]
+        rng = np.random.default_rng([self.seed, 0 if self.deterministic else self.epoch, i])
+        depth = self._depth(frame, rng)
+        inp = prepare_inputs(frame.rgb, depth, frame.intrinsics, self.cfg.inputs, rng,
+                             label_maps=(frame.mask.astype(np.int32),))
+        inst = inp.pop("label_maps")[0]
+        inp.pop("valid")
+        sample: dict[str, Any] = {k: torch.from_numpy(v) for k, v in inp.items()}
+        targets = instance_targets(frame, inst, inp["cloud"][:, :3], self.cfg.max_instances)
+        sample.update({k: torch.from_numpy(v) for k, v in targets.items()})
+        sample["frame_id"] = f"{self.frames.refs[i].name}"
+        sample["frame_index"] = i
+        return sample
+
+
+def collate(samples: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Stack tensors; strings and ints become lists / a tensor."""
+    out: dict[str, Any] = {}
+    for k in samples[0]:
+        vals = [s[k] for s in samples]
+        if isinstance(vals[0], torch.Tensor):
+            out[k] = torch.stack(vals)
+        elif isinstance(vals[0], int):
+            out[k] = torch.tensor(vals)
+        else:
+            out[k] = vals
+    return out
+
+
+class PoseDataModule(L.LightningDataModule):
+    """Train / val / test frames for the pose network.
+
+    Args:
+        train_root, val_root, test_root: dataset folders (any layout of
+            :mod:`data.datasets`); None skips the stage.
+        layout: ``auto`` | ``sapien`` | ``camera`` | ``real``.
+        image_size: (width, height) the network sees; n_points: points per sample.
+        depth: ``clean`` | ``noisy`` | ``simkinect`` (on-the-fly noise) for training;
+            eval_depth: the same for validation and test.
+        train_views / eval_views: view indices to keep (None: all; e.g. [0] top-down).
+        max_instances: GT padding per frame.
+    """
+
+    def __init__(
+        self,
+        train_root: str | None = None,
+        val_root: str | None = None,
+        test_root: str | None = None,
+        layout: Layout = "auto",
+        image_size: tuple[int, int] = (640, 480),
+        n_points: int = 12800,
+        depth: DepthSource = "noisy",
+        eval_depth: DepthSource = "noisy",
+        train_views: list[int] | None = None,
+        eval_views: list[int] | None = None,
+        max_instances: int = 16,
+        batch_size: int = 4,
+        eval_batch_size: int | None = None,
+        num_workers: int = 2,
+        seed: int = 0,
+        trust_pickle: bool = False,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        inputs = InputConfig(image_size=tuple(image_size), n_points=n_points)  # type: ignore[arg-type]
+        self.train_cfg = SampleConfig(inputs, max_instances, depth)
+        self.eval_cfg = SampleConfig(inputs, max_instances, eval_depth)
+        self.datasets: dict[str, PoseDataset] = {}
+
+    def _frames(self, root: str, views: list[int] | None) -> FrameDataset:
+        hp = self.hparams
+        return FrameDataset(root, hp.layout, views=None if views is None else set(views),
+                            trust_pickle=hp.trust_pickle, load_coord=False, seed=hp.seed)
+
+    def setup(self, stage: str | None = None) -> None:
+        hp = self.hparams
+        if stage in (None, "fit") and hp.train_root and "train" not in self.datasets:
+            self.datasets["train"] = PoseDataset(self._frames(hp.train_root, hp.train_views), self.train_cfg, seed=hp.seed)
+        for name, root in (("val", hp.val_root), ("test", hp.test_root)):
+            wanted = {"val": (None, "fit", "validate"), "test": (None, "test", "predict")}[name]
+            if stage in wanted and root and name not in self.datasets:
+                self.datasets[name] = PoseDataset(self._frames(root, hp.eval_views), self.eval_cfg,
+                                                  seed=hp.seed, deterministic=True)
+
+    def _loader(self, name: str, shuffle: bool) -> DataLoader:
+        if name not in self.datasets:
+            raise ValueError(f"PoseDataModule: no {name} dataset configured ({name}_root is not set)")
+        hp = self.hparams
+        bs = hp.batch_size if name == "train" else (hp.eval_batch_size or hp.batch_size)
+        return DataLoader(self.datasets[name], batch_size=bs, shuffle=shuffle, num_workers=hp.num_workers,
+                          collate_fn=collate, persistent_workers=False, drop_last=False,
+                          pin_memory=torch.cuda.is_available())
+
+    def train_dataloader(self) -> DataLoader:
+        # Workers are not persistent, so an epoch set by the LightningModule's
+        # on_train_epoch_start (PoseDataset.set_epoch) reaches the next epoch's workers.
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)

@@ -1,0 +1,67 @@
+import numpy as np
+import pytest
+import torch
+
+from data.conventions import box_corners
+from data.datamodule import PoseDataModule, PoseDataset, SampleConfig, collate
+from data.datasets import FrameDataset
+from data.sampling import InputConfig
+
+pytestmark = pytest.mark.render
+
+
+def test_sample_targets_match_the_labels(tiny_dataset):
+    frames = FrameDataset(tiny_dataset / "train")
+    ds = PoseDataset(frames, SampleConfig(InputConfig((80, 60), 256), max_instances=12, depth="clean"))
+    s = ds[1]
+    assert s["rgb"].shape == (3, 60, 80) and s["xyz_map"].shape == (3, 60, 80)
+    assert s["cloud"].shape == (256, 9) and s["kp_offsets"].shape == (256, 8, 3)
+    frame = frames[1]
+    xyz = s["cloud"][:, :3].numpy()
+    labels, inst = s["labels"].numpy(), s["instance_labels"].numpy()
+    assert (labels > 0).any() and (labels == 0).any()
+    for k, gt in enumerate(frame.instances):
+        assert s["gt_class_ids"][k] == gt.class_id and s["gt_instance_ids"][k] == gt.instance_id
+        sel = inst == gt.instance_id
+        if not sel.any():
+            continue
+        assert (labels[sel] == gt.class_id).all()
+        corners = (gt.sRT[:3, :3] @ box_corners(gt.scales).T).T + gt.sRT[:3, 3]
+        votes = xyz[sel][:, None, :] - s["kp_offsets"].numpy()[sel]
+        np.testing.assert_allclose(votes, np.broadcast_to(corners, votes.shape), atol=1e-5)
+        ctr = xyz[sel] - s["ctr_offsets"].numpy()[sel]
+        np.testing.assert_allclose(ctr, np.broadcast_to(gt.sRT[:3, 3], ctr.shape), atol=1e-5)
+    assert (s["gt_class_ids"][len(frame.instances):] == 0).all()
+    assert (s["kp_offsets"][labels == 0] == 0).all()
+
+
+def test_points_are_reproducible_and_change_with_the_epoch(tiny_dataset):
+    frames = FrameDataset(tiny_dataset / "train")
+    ds = PoseDataset(frames, SampleConfig(InputConfig((80, 60), 128)), seed=1)
+    a, b = ds[0]["choose"], ds[0]["choose"]
+    assert torch.equal(a, b)
+    ds.set_epoch(1)
+    assert not torch.equal(a, ds[0]["choose"])
+    noisy = PoseDataset(frames, SampleConfig(InputConfig((80, 60), 128), depth="noisy"))[0]
+    online = PoseDataset(frames, SampleConfig(InputConfig((80, 60), 128), depth="simkinect"))[0]
+    assert noisy["cloud"].shape == online["cloud"].shape == (128, 9)
+
+
+def test_datamodule_loaders_with_workers(tiny_dataset):
+    dm = PoseDataModule(train_root=str(tiny_dataset / "train"), val_root=str(tiny_dataset / "test"),
+                        image_size=(80, 60), n_points=128, batch_size=3, num_workers=2, depth="noisy")
+    dm.setup("fit")
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["cloud"].shape == (3, 128, 9) and batch["gt_sRT"].shape == (3, 16, 4, 4)
+    assert len(batch["frame_id"]) == 3 and batch["frame_index"].shape == (3,)
+    val = list(dm.val_dataloader())
+    assert sum(len(b["frame_id"]) for b in val) == 2
+    again = list(dm.val_dataloader())
+    assert torch.equal(val[0]["choose"], again[0]["choose"])  # evaluation samples are fixed
+    with pytest.raises(ValueError, match="no test dataset"):
+        dm.test_dataloader()
+
+
+def test_collate_stacks_and_lists():
+    out = collate([{"a": torch.zeros(2), "s": "x", "i": 1}, {"a": torch.ones(2), "s": "y", "i": 2}])
+    assert out["a"].shape == (2, 2) and out["s"] == ["x", "y"] and out["i"].tolist() == [1, 2]
