@@ -31,10 +31,9 @@ arccos arguments are clipped.
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -75,7 +74,6 @@ class PoseMAPResult:
     num_frames: int
     use_matches_for_pose: bool = True
     iou_pose_threshold: float = IOU_POSE_THRESHOLD
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @property
     def has_gt(self) -> np.ndarray:
@@ -354,8 +352,3 @@ def _grid_index(grid: np.ndarray, value: float, what: str) -> int:
     if len(hits) == 0:
         raise ValueError(f"{what} {value} is not on the grid {np.asarray(grid).tolist()}")
     return int(hits[0])
-
-
-def finite_or_none(x: float) -> float | None:
-    """``x`` or None when it is NaN (for JSON and tables)."""
-    return None if x is None or math.isnan(x) else float(x)
