@@ -60,16 +60,39 @@ class Timing:
     calls: int
 
 
-def measure(fn: Callable[[], object], repeats: int, warmup: int = 2) -> Timing:
-    for _ in range(warmup):
-        fn()
+def _times(fn: Callable[[], object], repeats: int) -> tuple[list[float], list[float]]:
     wall, cpu = [], []
     for _ in range(repeats):
         c0, t0 = time.thread_time(), time.perf_counter()
         fn()
         wall.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.thread_time() - c0) * 1e3)
-    return Timing(statistics.median(wall), min(wall), statistics.median(cpu), repeats)
+    return wall, cpu
+
+
+def _timing(wall: list[float], cpu: list[float]) -> Timing:
+    return Timing(statistics.median(wall), min(wall), statistics.median(cpu), len(wall))
+
+
+def measure(fn: Callable[[], object], repeats: int, warmup: int = 2) -> Timing:
+    for _ in range(warmup):
+        fn()
+    return _timing(*_times(fn, repeats))
+
+
+def measure_interleaved(
+    fast: Callable[[], object], slow: Callable[[], object], fast_repeats: int, slow_repeats: int
+) -> tuple[Timing, Timing]:
+    """Alternate blocks of ``fast`` calls with single ``slow`` calls, so that a change of
+    load on the shared cores hits both alike."""
+    fast()
+    walls: tuple[list[float], list[float], list[float], list[float]] = ([], [], [], [])
+    block = max(1, fast_repeats // slow_repeats)
+    for _ in range(slow_repeats):
+        fw, fc = _times(fast, block)
+        sw, sc = _times(slow, 1)
+        walls[0].extend(fw), walls[1].extend(fc), walls[2].extend(sw), walls[3].extend(sc)
+    return _timing(walls[0], walls[1]), _timing(walls[2], walls[3])
 
 
 def cpu_model() -> str:
@@ -95,7 +118,12 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
     )
 
     rng = np.random.default_rng(1)
-    fast = measure(lambda: add_kinect_noise(depth, rng), repeats)
+    fast, ref = measure_interleaved(
+        lambda: add_kinect_noise(depth, rng),
+        lambda: add_kinect_noise_reference(depth, rng),
+        repeats,
+        reference_frames,
+    )
 
     def draws() -> None:
         rng.standard_normal((HEIGHT, WIDTH, 2))
@@ -110,8 +138,6 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
     vectorised = measure(lambda: noise_from_draws_numpy(clean, shifts, noise, p), max(5, repeats // 4))
     sfc = np.random.Generator(np.random.SFC64(1))
     fast_sfc = measure(lambda: add_kinect_noise(depth, sfc), repeats)
-
-    ref = measure(lambda: add_kinect_noise_reference(depth, rng), reference_frames, warmup=0)
 
     batch = torch.from_numpy(np.stack([depth] * torch_batch))
     gen = torch.Generator().manual_seed(0)

@@ -7,12 +7,13 @@ version). ``filterDisp`` is recast over the precomputed :class:`FilterPlan`:
 
 * acceptance of a window depends only on the input disparity, never on the fill, so
   all windows are tested at once; window sums of mass, valid count and disparity come
-  from integral images, and the inlier test visits only each window's dots;
+  from integral images (numpy) or sliding column sums (kernels), and the inlier test
+  visits only each window's dots;
 * the sequential fill equals "the nearest accepted dot within ``fill_radius_sq``, ties
   to the dot first in raster order", read from the plan's per-pixel candidate lists.
 
-Exactness: the filter works on ``disp8 = disparity * disparity_steps``, integers stored
-as float64. Scaling by a power of two commutes with IEEE rounding, so every comparison
+Exactness: the filter works on ``disp8 = disparity * disparity_steps``, integers (stored
+as float64 in numpy, int32 / int64 with -1 for invalid in the kernels). Scaling by a power of two commutes with IEEE rounding, so every comparison
 gives the same answer as the reference's, and sums of these integers are exact in any
 order: int64 in the kernels; float64 in the numpy path while below 2**53 (checked, with
 an int64 fallback beyond).
@@ -26,7 +27,13 @@ from typing import Any
 import cv2
 import numpy as np
 
-from data.simkinect.params import KinectNoiseParams, checked_depth, resolve_params, validated_depth
+from data.simkinect.params import (
+    KinectNoiseParams,
+    checked_depth,
+    checked_generator,
+    resolve_params,
+    validated_depth,
+)
 from data.simkinect.pattern import dot_pattern
 from data.simkinect.plan import FilterPlan, filter_plan
 
@@ -47,6 +54,7 @@ def add_kinect_noise(
     """
     p = resolve_params(params, overrides)
     arr = validated_depth(depth)
+    checked_generator(rng)
     h, w = arr.shape
     # standard_normal * std is what normal(0, std) computes (0 + std * x), without its
     # per-element loc/scale broadcasting (about 20 % faster); the kernel scales and casts.
@@ -84,29 +92,28 @@ def _compiled_model(
     else:  # float16 / longdouble: no compiled specialisation
         padded[...] = 0.0
         padded[:h, :w] = checked_depth(depth)
-    disp8 = np.empty((h, w))
-    valid = np.empty((h, w), np.uint8)
+    inv8 = p.invalid_disparity * steps
+    disp8 = np.empty((h, w), np.int32 if inv8 <= 2**31 else np.int64)
     kernels.disparity_kernel(
         padded,
         np.ascontiguousarray(shifts),
         float(shift_scale),
         p.focal_baseline * steps,
         p.depth_epsilon,
-        p.invalid_disparity * steps,
+        inv8,
         disp8,
-        valid,
     )
     per_dot = np.empty(plan.n_windows + 1)
     kernels.accept_kernel(
         disp8,
-        valid,
         dot_pattern(h, w),
+        p.window,
         plan.centre,
-        plan.corners,
-        plan.dot_index,
+        plan.row_start,
         plan.dot_start,
-        plan.dot_mass,
-        plan.dot_weight,
+        plan.dot_slot,
+        plan.slot_offset,
+        plan.slot_weight,
         plan.total_mass,
         float(p.dot_ratio),
         p.inlier_distance * steps,

@@ -1,10 +1,12 @@
-"""Compiled (numba) kernels of the fast SimKinect path: three passes over the image.
+"""Compiled (numba) kernels of the fast SimKinect path: a few passes over the image.
 
 Same arithmetic, operation for operation, as :mod:`data.simkinect.fast`'s numpy code and
 hence as the reference: float32 shift maps, ``cv2.remap``'s bilinear rule (coordinates
 rounded to 1/32 px half to even, exact float32 weights, float64 sums in OpenCV's order,
 outside neighbours 0), float64 disparities, exact int64 window sums. No fastmath, so no
 contraction into fused multiply-adds; ``error_model="numpy"`` so x / 0 is inf as in numpy.
+Compiled code is cached next to this file (numba ``cache=True``): the first call in a
+fresh checkout compiles for several seconds, later processes load it.
 """
 
 from __future__ import annotations
@@ -27,12 +29,11 @@ def pad_kernel(depth, padded):  # pragma: no cover - jitted
 
 
 @numba.jit(**_JIT)
-def disparity_kernel(
-    padded, shifts, shift_scale, fb_steps, eps, inv8, disp8, valid
-):  # pragma: no cover - jitted
+def disparity_kernel(padded, shifts, shift_scale, fb_steps, eps, inv8, disp8):  # pragma: no cover - jitted
     """Steps 1-2. ``padded`` (H + 2, W + 2) f64: the depth with two zero rows and columns
     after it, standing for everything outside; ``shifts`` (H, W, 2) raw draws, used as
-    ``float32(shift * shift_scale)``; writes ``disp8`` (H, W) f64 and ``valid`` (H, W) u1."""
+    ``float32(shift * shift_scale)``; writes ``disp8`` (H, W) integer disparity * steps,
+    -1 where invalid (``disp8``'s dtype must hold every value below ``inv8``)."""
     h, w = disp8.shape
     f32 = np.float32
     wmax, hmax, zero = f32(w), f32(h), f32(0.0)
@@ -63,21 +64,20 @@ def disparity_kernel(
                 y0 + 1, x0 + 1
             ] * w11
             q = np.rint(fb_steps / (d + eps))
-            disp8[y, x] = q
-            valid[y, x] = 1 if (q < inv8 and d > 0.0) else 0
+            disp8[y, x] = q if (q < inv8 and d > 0.0) else -1
 
 
 @numba.jit(**_JIT)
 def accept_kernel(
     disp8,
-    valid,
     pattern,
+    window,
     centre,
-    corners,
-    dot_index,
+    row_start,
     dot_start,
-    dot_mass,
-    dot_weight,
+    dot_slot,
+    slot_offset,
+    slot_weight,
     total_mass,
     dot_ratio,
     thr8,
@@ -89,54 +89,78 @@ def accept_kernel(
 ):  # pragma: no cover - jitted
     """Step 3 tests and the per-dot part of steps 4-5, on the :class:`FilterPlan` tables.
 
-    Writes ``per_dot[k] = numerator / round(depth_k * depth_scale)`` for accepted windows,
-    NaN otherwise (``per_dot`` has K + 1 entries, the last one NaN)."""
+    ``disp8`` (H, W) integer disparity * steps, -1 invalid. Writes ``per_dot[k] =
+    numerator / round(depth_k * depth_scale)`` for accepted windows, NaN otherwise
+    (``per_dot`` has K + 1 entries, the last one NaN)."""
     h, w = disp8.shape
-    # One exact int64 integral image, interleaved: valid count, valid dot mass, valid disp8.
-    integral = np.empty((h + 1, w + 1, 3), np.int64)
-    integral[0, :, :] = 0
-    for y in range(h):
-        integral[y + 1, 0, :] = 0
-        rn = np.int64(0)
-        rm = np.int64(0)
-        rs = np.int64(0)
-        for x in range(w):
-            if valid[y, x]:
-                rn += 1
-                rm += pattern[y, x]
-                rs += np.int64(disp8[y, x])
-            integral[y + 1, x + 1, 0] = integral[y, x + 1, 0] + rn
-            integral[y + 1, x + 1, 1] = integral[y, x + 1, 1] + rm
-            integral[y + 1, x + 1, 2] = integral[y, x + 1, 2] + rs
-    sums = integral.reshape(-1)
+    half = window // 2
     d_flat = disp8.reshape(-1)
-    v_flat = valid.reshape(-1)
+    p_flat = pattern.reshape(-1)
     n_windows = centre.shape[0]
+    n_pairs = dot_slot.shape[0]
     for k in range(n_windows + 1):
         per_dot[k] = np.nan
-    for k in range(n_windows):
-        c = centre[k]
-        if not v_flat[c]:
-            continue  # the original asserts here (see the package docstring)
-        br, tr, bl, tl = 3 * corners[0, k], 3 * corners[1, k], 3 * corners[2, k], 3 * corners[3, k]
-        threshold = (total_mass[k] / 255.0) / dot_ratio
-        mass = sums[br + 1] - sums[tr + 1] - sums[bl + 1] + sums[tl + 1]
-        if not mass / 255.0 > threshold:
+    # Exact int64 sums over the window rows t .. t + window - 1, per column (slid down one
+    # row at a time), then along the row by prefix sums: valid count, dot mass, disp8.
+    col_n = np.zeros(w, np.int64)
+    col_m = np.zeros(w, np.int64)
+    col_s = np.zeros(w, np.int64)
+    pre_n = np.zeros(w + 1, np.int64)
+    pre_m = np.zeros(w + 1, np.int64)
+    pre_s = np.zeros(w + 1, np.int64)
+    for t in range(row_start.shape[0] - 1):
+        if t == 0:
+            for y in range(window):
+                for x in range(w):
+                    v = disp8[y, x]
+                    if v >= 0:
+                        col_n[x] += 1
+                        col_m[x] += pattern[y, x]
+                        col_s[x] += v
+        else:
+            for x in range(w):
+                v = disp8[t - 1, x]
+                if v >= 0:
+                    col_n[x] -= 1
+                    col_m[x] -= pattern[t - 1, x]
+                    col_s[x] -= v
+                v = disp8[t + window - 1, x]
+                if v >= 0:
+                    col_n[x] += 1
+                    col_m[x] += pattern[t + window - 1, x]
+                    col_s[x] += v
+        if row_start[t] == row_start[t + 1]:
             continue
-        n = sums[br] - sums[tr] - sums[bl] + sums[tl]
-        s = sums[br + 2] - sums[tr + 2] - sums[bl + 2] + sums[tl + 2]
-        mean8 = np.float64(s) / np.float64(n)
-        inlier = 0.0
-        end = dot_start[k + 1] if k + 1 < n_windows else dot_index.shape[0]
-        for e in range(dot_start[k], end):
-            j = dot_index[e]
-            if v_flat[j] and abs(d_flat[j] - mean8) * dot_weight[e] < thr8:
-                inlier += dot_mass[e]
-        if not inlier / 255.0 > threshold:
-            continue
-        depth = fb / (d_flat[c] / steps)
-        if np.isfinite(depth):
-            per_dot[k] = numerator / np.rint(depth * depth_scale)
+        for x in range(w):
+            pre_n[x + 1] = pre_n[x] + col_n[x]
+            pre_m[x + 1] = pre_m[x] + col_m[x]
+            pre_s[x + 1] = pre_s[x] + col_s[x]
+        row0 = (t + half) * w
+        for k in range(row_start[t], row_start[t + 1]):
+            c = centre[k]
+            dc = d_flat[c]
+            if dc < 0:
+                continue  # the original asserts here (see the package docstring)
+            left = c - row0 - half
+            right = left + window
+            threshold = (total_mass[k] / 255.0) / dot_ratio
+            mass = pre_m[right] - pre_m[left]
+            if not mass / 255.0 > threshold:
+                continue
+            mean8 = np.float64(pre_s[right] - pre_s[left]) / np.float64(pre_n[right] - pre_n[left])
+            inlier = np.int64(0)
+            end = dot_start[k + 1] if k + 1 < n_windows else n_pairs
+            for e in range(dot_start[k], end):
+                s = dot_slot[e]
+                j = c + slot_offset[s]
+                v = d_flat[j]
+                if v >= 0 and abs(v - mean8) * slot_weight[s] < thr8:
+                    inlier += p_flat[j]
+            if not inlier / 255.0 > threshold:
+                continue
+            depth = fb / (dc / steps)
+            if np.isfinite(depth):
+                per_dot[k] = numerator / np.rint(depth * depth_scale)
 
 
 @numba.jit(**_JIT)
@@ -147,6 +171,17 @@ def fill_noise_kernel(
     final noise. ``noise`` and ``out`` (float32) are flat (P,)."""
     n_fill, n_pix = fill.shape
     none = per_dot.shape[0] - 1
+    # The final value depends only on the integer t = round(a + n * std + 0.5); tabulate
+    # (numerator / t) / depth_scale, computed exactly as below, for the t that occur.
+    a_max = 0.0
+    for k in range(none):
+        if per_dot[k] > a_max and per_dot[k] < np.inf:
+            a_max = per_dot[k]
+    n_tab = min(np.int64(a_max) + 64, 1 << 16)
+    table = np.empty(n_tab, np.float32)
+    table[0] = 0.0
+    for t in range(1, n_tab):
+        table[t] = np.float32((numerator / np.float64(t)) / depth_scale)
     for i in range(n_pix):
         a = np.nan
         for j in range(n_fill):
@@ -161,4 +196,9 @@ def fill_noise_kernel(
             out[i] = 0.0
             continue
         t = np.rint((noise[i] * noise_std + a) + 0.5)
-        out[i] = np.float32((numerator / t) / depth_scale) if t > 0.0 else np.float32(0.0)
+        if t > 0.0 and t < n_tab:
+            out[i] = table[np.int64(t)]
+        elif t > 0.0:
+            out[i] = np.float32((numerator / t) / depth_scale)
+        else:
+            out[i] = 0.0

@@ -109,6 +109,15 @@ def resolve_params(params: KinectNoiseParams | None, overrides: dict[str, Any]) 
     return dataclasses.replace(base, **overrides)
 
 
+def checked_generator(rng: Any) -> np.random.Generator:
+    """``rng`` if it is a ``numpy.random.Generator``; ``TypeError`` naming its type otherwise."""
+    if not isinstance(rng, np.random.Generator):
+        raise TypeError(
+            f"rng must be a numpy.random.Generator (e.g. np.random.default_rng(seed)), got {type(rng).__name__}"
+        )
+    return rng
+
+
 def validated_depth(depth: Any, name: str = "depth") -> np.ndarray:
     """``depth`` as an array after checking it is a non-empty 2-D floating-point image.
 

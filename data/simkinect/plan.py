@@ -41,6 +41,16 @@ class FilterPlan:
     """(E,) float64 window weight ``1 / (r^2 * weight_scale^2)`` (centre 1) of each dot."""
     total_mass: np.ndarray
     """(K,) int64 sum of the pattern over each window."""
+    dot_slot: np.ndarray
+    """(E,) uint8 / uint16 position of each pair's dot in its window, ``dy * window + dx``
+    (compact form of ``dot_index`` for the compiled kernels)."""
+    slot_offset: np.ndarray
+    """(window^2,) int64 flat image offset of each slot from the window centre."""
+    slot_weight: np.ndarray
+    """(window^2,) float64 window weight of each slot."""
+    row_start: np.ndarray
+    """(R + 1,) int64: windows whose top row is ``t`` are ``row_start[t] .. row_start[t + 1]``
+    (R = H - window windows rows, the original's loop bound)."""
     fill: np.ndarray
     """(F, P) int32 candidate windows of each pixel, best first: nearest dot within
     ``fill_radius_sq``, ties to the dot first in raster order; K pads."""
@@ -95,7 +105,8 @@ def filter_plan(height: int, width: int, window: int, weight_scale: float, fill_
     total_mass = values.sum(axis=1, dtype=np.int64)
 
     fill = _fill_candidates(height, width, cy, cx, fill_radius_sq)
-    return FilterPlan(
+    row_start = np.searchsorted(top, np.arange(lim_rows + 1)).astype(np.int64)
+    plan = FilterPlan(
         height=height,
         width=width,
         centre=centre.astype(np.int64),
@@ -106,8 +117,16 @@ def filter_plan(height: int, width: int, window: int, weight_scale: float, fill_
         dot_mass=values[win_id, slot].astype(np.float64),
         dot_weight=weights.ravel()[slot],
         total_mass=total_mass,
+        dot_slot=slot.astype(np.uint8 if window * window <= 256 else np.uint16),
+        slot_offset=(oy * width + ox).astype(np.int64),
+        slot_weight=weights.ravel().copy(),
+        row_start=row_start,
         fill=fill,
     )
+    for value in vars(plan).values():
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)  # shared through the cache
+    return plan
 
 
 def _fill_candidates(height: int, width: int, cy: np.ndarray, cx: np.ndarray, radius_sq: int) -> np.ndarray:

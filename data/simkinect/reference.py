@@ -14,7 +14,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from data.simkinect.params import KinectNoiseParams, checked_depth, resolve_params
+from data.simkinect.params import KinectNoiseParams, checked_depth, checked_generator, resolve_params
 from data.simkinect.pattern import dot_pattern
 
 
@@ -31,6 +31,7 @@ def add_kinect_noise_reference(
     """
     p = resolve_params(params, overrides)
     clean = checked_depth(depth)
+    checked_generator(rng)
     h, w = clean.shape
     shifts = rng.normal(0.0, p.shift_std, size=(h, w, 2)).astype(np.float32)
     noise = rng.normal(size=(h, w))

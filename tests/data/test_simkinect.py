@@ -346,6 +346,8 @@ def test_bad_input_raises_clear_value_error(fn):
         fn(np.ones((0, 5), np.float32), rng)
     with pytest.raises(ValueError, match="unknown SimKinect parameter"):
         fn(np.ones((20, 20), np.float32), rng, focal=1.0)
+    with pytest.raises(TypeError, match="RandomState"):
+        fn(np.ones((20, 20), np.float32), np.random.RandomState(0))
 
 
 def test_params_validation():
