@@ -471,8 +471,14 @@ def test_noise_free_plane_known_answer():
 # --------------------------------------------------------------------------- torch
 
 
-def test_torch_matches_numpy_on_the_same_draws():
-    p = KinectNoiseParams()
+@pytest.mark.parametrize(
+    "p",
+    [
+        KinectNoiseParams(),
+        KinectNoiseParams(window=7, fill_radius_sq=5, disparity_steps=16, focal_baseline=45.0),
+    ],
+)
+def test_torch_matches_numpy_on_the_same_draws(p):
     rng = np.random.default_rng(31)
     h, w = 72, 96
     depths = np.stack([_scene(k, h, w, rng) for k in ("sphere", "holes", "steps", "border")])
