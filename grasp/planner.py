@@ -196,6 +196,7 @@ class GraspPlanner:
         self._n_joints = len(self.planner.joint_limits)
         self._clouds: dict[str, tuple[np.ndarray, float]] = {}
         self._attached: list[str] = []
+        self._boxes: set[str] = set()
 
     # ------------------------------------------------------------------ frames
 
@@ -236,6 +237,46 @@ class GraspPlanner:
     @property
     def cloud_names(self) -> tuple[str, ...]:
         return tuple(self._clouds)
+
+    def set_box_obstacle(self, name: str, size: Sequence[float], T_world_box: np.ndarray,
+                         allowed_links: Sequence[str] = ()) -> None:
+        """Add or replace a box obstacle of ``size`` (3,) m centred at ``T_world_box`` (4x4).
+
+        ``allowed_links`` may touch it (e.g. the base standing on the table).
+        """
+        import mplib
+        from mplib.collision_detection import fcl
+
+        size = np.asarray(size, dtype=np.float64)
+        if size.shape != (3,) or np.any(size <= 0):
+            raise ValueError(f"box obstacle {name!r}: size must be 3 positive values, got {size!r}")
+        world = self.planner.planning_world
+        if world.has_object(name):
+            world.remove_object(name)
+        pose = pose_to_mplib(self.to_base(_check_pose(T_world_box, "T_world_box")))
+        world.add_object(fcl.FCLObject(name, pose, [fcl.CollisionObject(fcl.Box(size))], [mplib.Pose()]))
+        acm = world.get_allowed_collision_matrix()
+        for link in allowed_links:
+            if link not in self.planner.link_name_2_idx:
+                raise ValueError(f"allowed link {link!r} is not a link of {self.assets.urdf}")
+            acm.set_entry(link, name, True)
+        self._boxes.add(name)
+
+    def set_table(self, top_z: float = 0.0, size: Sequence[float] = (1.2, 1.0), thickness: float = 0.05,
+                  centre_xy: Sequence[float] = (0.0, 0.0), name: str = "table") -> None:
+        """The table as a box obstacle whose top face is ``z = top_z`` (world, m).
+
+        The robot base stands on the table's plane, so ``panda_link0`` may touch it.
+        """
+        T = np.eye(4)
+        T[:3, 3] = (centre_xy[0], centre_xy[1], top_z - thickness / 2.0)
+        self.set_box_obstacle(name, (size[0], size[1], thickness), T, allowed_links=("panda_link0",))
+
+    def remove_obstacle(self, name: str) -> None:
+        """Remove a box obstacle (no-op when absent)."""
+        if name in self._boxes:
+            self.planner.planning_world.remove_object(name)
+            self._boxes.discard(name)
 
     @contextlib.contextmanager
     def without_clouds(self, names: Sequence[str]) -> Iterator[None]:

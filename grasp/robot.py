@@ -240,7 +240,7 @@ class PandaAssets:
         src = pybullet_panda_dir()
         key = _collision_key(src)
         root_dir = (Path(cache_root) if cache_root is not None else cache_dir() / "robot").resolve()
-        name = f"panda-{key}-tcp{round(tcp_offset * 1e4):04d}"
+        name = f"panda-{key}-tcp{round(tcp_offset * 1e6)}um"
         final = root_dir / name
         assets = cls(final, final / "panda.urdf", final / "panda.srdf", float(tcp_offset))
         if (final / "COMPLETE").is_file():
@@ -264,6 +264,7 @@ class PandaAssets:
                 srdf_text = generate_srdf_text(urdf, key, verbose=verbose)
             (tmp / "panda.srdf").write_text(srdf_text)
             (tmp / "COMPLETE").write_text(key + "\n")
+            tmp.chmod(0o755)  # mkdtemp makes it private
             try:
                 os.replace(tmp, final)
             except OSError:

@@ -227,6 +227,19 @@ def test_attached_object_is_checked_during_the_lift(planner):
     assert planner.plan_lift(q).ok
 
 
+def test_table_box_obstacle(planner):
+    low = top_grasp(z=0.005)  # fingertips 4 mm below the table top
+    assert planner.plan_to_pose(low, REST).ok
+    planner.set_table(top_z=0.0)
+    assert not planner.in_collision(REST)  # the base stands on the table plane
+    assert planner.plan_to_pose(low, REST).status == STATUS_IK_FAILED
+    assert planner.plan_to_pose(top_grasp(z=0.02), REST).ok
+    planner.remove_obstacle("table")
+    assert planner.plan_to_pose(low, REST).ok
+    with pytest.raises(ValueError, match="allowed link"):
+        planner.set_box_obstacle("b", (0.1, 0.1, 0.1), np.eye(4), allowed_links=("table_leg",))
+
+
 # ----------------------------------------------------------------------------- execution
 
 
