@@ -40,3 +40,16 @@ def test_bad_input_is_named(tmp_path):
         SceneSpec.load(bad)
     with pytest.raises(FileNotFoundError, match="missing.json"):
         SceneSpec.load(tmp_path / "missing.json")
+
+
+def test_atomic_writes_have_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    from data.atomic import write_text_atomic
+
+    p = write_text_atomic(tmp_path / "x.txt", "hello")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(p.stat().st_mode) == 0o666 & ~mask
+    assert p.read_text() == "hello"
