@@ -30,7 +30,7 @@ from typing import Any, Literal
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset
 
 from data.conventions import box_corners
 from data.datasets import FrameDataset, Layout
@@ -159,8 +159,9 @@ class PoseDataModule(L.LightningDataModule):
     """Train / val / test frames for the pose network.
 
     Args:
-        train_root, val_root, test_root: dataset folders (any layout of
-            :mod:`data.datasets`); None skips the stage.
+        train_root, val_root, test_root: dataset folder, or list of folders (e.g. NOCS
+            CAMERA train + REAL train), in any layout of :mod:`data.datasets`; None skips
+            the stage.
         layout: ``auto`` | ``sapien`` | ``camera`` | ``real``.
         image_size: (width, height) the network sees; n_points: points per sample.
         depth: ``clean`` | ``noisy`` | ``simkinect`` (on-the-fly noise) for training;
@@ -171,9 +172,9 @@ class PoseDataModule(L.LightningDataModule):
 
     def __init__(
         self,
-        train_root: str | None = None,
-        val_root: str | None = None,
-        test_root: str | None = None,
+        train_root: str | list[str] | None = None,
+        val_root: str | list[str] | None = None,
+        test_root: str | list[str] | None = None,
         layout: Layout = "auto",
         image_size: tuple[int, int] = (640, 480),
         n_points: int = 12800,
@@ -193,22 +194,38 @@ class PoseDataModule(L.LightningDataModule):
         inputs = InputConfig(image_size=tuple(image_size), n_points=n_points)  # type: ignore[arg-type]
         self.train_cfg = SampleConfig(inputs, max_instances, depth)
         self.eval_cfg = SampleConfig(inputs, max_instances, eval_depth)
-        self.datasets: dict[str, PoseDataset] = {}
+        self.datasets: dict[str, Dataset] = {}
 
-    def _frames(self, root: str, views: list[int] | None) -> FrameDataset:
+    def _dataset(self, roots: str | list[str], views: list[int] | None, cfg: SampleConfig,
+                 deterministic: bool) -> Dataset:
         hp = self.hparams
-        return FrameDataset(root, hp.layout, views=None if views is None else set(views),
-                            trust_pickle=hp.trust_pickle, load_coord=False, seed=hp.seed)
+        parts = []
+        for root in [roots] if isinstance(roots, str) else list(roots):
+            frames = FrameDataset(root, hp.layout, views=None if views is None else set(views),
+                                  trust_pickle=hp.trust_pickle, load_coord=False, seed=hp.seed)
+            parts.append(PoseDataset(frames, cfg, seed=hp.seed + len(parts), deterministic=deterministic))
+        return parts[0] if len(parts) == 1 else ConcatDataset(parts)
+
+    def pose_datasets(self, name: str) -> list[PoseDataset]:
+        """The :class:`PoseDataset` parts of a stage (one per root)."""
+        ds = self.datasets.get(name)
+        if ds is None:
+            return []
+        return list(ds.datasets) if isinstance(ds, ConcatDataset) else [ds]  # type: ignore[list-item]
+
+    def set_epoch(self, epoch: int) -> None:
+        """Fresh training point samples each epoch (call from ``on_train_epoch_start``)."""
+        for ds in self.pose_datasets("train"):
+            ds.set_epoch(epoch)
 
     def setup(self, stage: str | None = None) -> None:
         hp = self.hparams
         if stage in (None, "fit") and hp.train_root and "train" not in self.datasets:
-            self.datasets["train"] = PoseDataset(self._frames(hp.train_root, hp.train_views), self.train_cfg, seed=hp.seed)
+            self.datasets["train"] = self._dataset(hp.train_root, hp.train_views, self.train_cfg, False)
         for name, root in (("val", hp.val_root), ("test", hp.test_root)):
             wanted = {"val": (None, "fit", "validate"), "test": (None, "test", "predict")}[name]
             if stage in wanted and root and name not in self.datasets:
-                self.datasets[name] = PoseDataset(self._frames(root, hp.eval_views), self.eval_cfg,
-                                                  seed=hp.seed, deterministic=True)
+                self.datasets[name] = self._dataset(root, hp.eval_views, self.eval_cfg, True)
 
     def _loader(self, name: str, shuffle: bool) -> DataLoader:
         if name not in self.datasets:
@@ -221,7 +238,7 @@ class PoseDataModule(L.LightningDataModule):
 
     def train_dataloader(self) -> DataLoader:
         # Workers are not persistent, so an epoch set by the LightningModule's
-        # on_train_epoch_start (PoseDataset.set_epoch) reaches the next epoch's workers.
+        # on_train_epoch_start (PoseDataModule.set_epoch) reaches the next epoch's workers.
         return self._loader("train", shuffle=True)
 
     def val_dataloader(self) -> DataLoader:

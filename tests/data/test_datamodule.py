@@ -65,3 +65,14 @@ def test_datamodule_loaders_with_workers(tiny_dataset):
 def test_collate_stacks_and_lists():
     out = collate([{"a": torch.zeros(2), "s": "x", "i": 1}, {"a": torch.ones(2), "s": "y", "i": 2}])
     assert out["a"].shape == (2, 2) and out["s"] == ["x", "y"] and out["i"].tolist() == [1, 2]
+
+
+def test_several_roots_are_concatenated(tiny_dataset):
+    root = str(tiny_dataset / "train")
+    dm = PoseDataModule(train_root=[root, str(tiny_dataset / "test")], image_size=(80, 60), n_points=64,
+                        batch_size=2, num_workers=0)
+    dm.setup("fit")
+    assert len(dm.datasets["train"]) == 8 + 2
+    assert len(dm.pose_datasets("train")) == 2
+    dm.set_epoch(3)
+    assert all(p.epoch == 3 for p in dm.pose_datasets("train"))
