@@ -180,7 +180,7 @@ def generate(rng: np.random.Generator, index: int) -> ModelDraft:
     # Collision: the silhouette r(y) as rungs to the axis (the punt is filled), plus the cap.
     outer = prof[sil0:-1]
     axis = np.stack([np.zeros(len(outer)), outer[:, 1]], axis=1)
-    hulls = shell_hull_points(outer, axis, segments=SEGMENTS, wedges=1, tol=0.0012, max_parts=10)
+    hulls = shell_hull_points(outer, axis, segments=SEGMENTS, tol=0.001, chord_tol=1.0, max_parts=10)
     hulls += revolved_hull_points(cap_prof, SEGMENTS, 1)
     probes = {"wall": [[0.0, H * 0.3, 0.0], [0.0, H * 0.95, 0.0]]}
     return ModelDraft("bottle", p, parts, solids, hulls, probes=probes)

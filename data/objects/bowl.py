@@ -5,8 +5,9 @@ floor and steep walls like a cereal bowl), optionally flared outward towards the
 outside is the cavity offset by the wall thickness along its normals. Styles set the size
 range (rim diameter 11-24 cm, depth 4-9 cm); foot ring height 0-9 mm.
 
-Collision: the base disc is one hull, the wall a few bands cut into 12 angular wedges, the
-foot ring 8 wedges, so the cavity stays empty for physics.
+Collision: the base disc is one hull, the wall a few bands cut into angular wedges (as
+many as keep the chords across the cavity within 0.8 mm), the foot ring 6 wedges, so the
+cavity stays empty for physics.
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from data.objects.geometry import arc, dedupe, revolve_split
 
 STYLES = ("rice", "cereal", "soup", "salad", "footed", "shallow")
 SEGMENTS = 48
-WEDGES = 12
-FOOT_WEDGES = 8
+MAX_PARTS = 40
+FOOT_WEDGES = 6
 
 
 def sample_params(rng: np.random.Generator, index: int) -> dict:
@@ -110,13 +111,13 @@ def generate(rng: np.random.Generator, index: int) -> ModelDraft:
     ]
     p.update(glaze=glaze_name, interior_glaze=inside_name, decor=decor is not None)
 
-    hulls = shell_hull_points(outer, inner, segments=SEGMENTS, wedges=WEDGES, tol=0.0012, max_parts=30,
-                              extra_last=lip)
+    hulls = shell_hull_points(outer, inner, segments=SEGMENTS, tol=0.001, chord_tol=0.0008,
+                              max_parts=MAX_PARTS - (FOOT_WEDGES if foot_poly is not None else 0), extra_last=lip)
     if foot_poly is not None:
         hulls += revolved_hull_points(foot_poly, SEGMENTS, FOOT_WEDGES)
     mid = len(inner) // 2
     probes = {
-        "cavity": [[0.0, p["depth"] * 0.5, 0.0], [0.0, 0.004, 0.0]],
+        "cavity": [[0.0, p["depth"] * 0.5, 0.0], [0.0, p["depth"] * 0.2, 0.0]],
         "wall": [[float((inner[mid, 0] + outer[mid, 0]) / 2), float((inner[mid, 1] + outer[mid, 1]) / 2), 0.0],
                  [0.0, -t / 2, 0.0]],
     }

@@ -164,7 +164,8 @@ def write_model(
 
         collision = []
         for i, pts in enumerate(draft.hulls):
-            hull = hull_mesh(np.asarray(pts) - centre)
+            # Hull of the points as written (1 um grid), so the file is exactly convex.
+            hull = hull_mesh(np.round(np.asarray(pts, dtype=np.float64) - centre, 6))
             name = f"collision/{i:02d}.obj"
             write_trimesh_obj(tmp / name, hull)
             collision.append(name)

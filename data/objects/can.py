@@ -128,6 +128,6 @@ def generate(rng: np.random.Generator, index: int) -> ModelDraft:
 
     sil = np.vstack([silhouette[:1] * [1, 0], silhouette])
     axis = np.stack([np.zeros(len(sil)), sil[:, 1]], axis=1)
-    hulls = shell_hull_points(sil, axis, segments=SEGMENTS, wedges=1, tol=0.0015, max_parts=8)
+    hulls = shell_hull_points(sil, axis, segments=SEGMENTS, tol=0.001, chord_tol=1.0, max_parts=8)
     probes = {"wall": [[0.0, p["height"] / 2, 0.0]]}
     return ModelDraft("can", p, parts, solids, hulls, probes=probes)

@@ -158,20 +158,36 @@ def distance_outside_hulls(points: np.ndarray, hulls: list[trimesh.Trimesh]) -> 
     return d
 
 
-def shell_hull_points(outer: np.ndarray, inner: np.ndarray, *, segments: int, wedges: int, tol: float,
+def wedges_for_radius(r: float, chord_tol: float, segments: int) -> int:
+    """Fewest angular wedges (a divisor of ``segments``, >= 6) whose chords across an arc of
+    radius ``r`` stay within ``chord_tol``: the cavity loses at most that much depth."""
+    for k in sorted(d for d in range(6, segments + 1) if segments % d == 0):
+        if r * (1.0 - math.cos(math.pi / k)) <= chord_tol:
+            return k
+    return segments
+
+
+def shell_hull_points(outer: np.ndarray, inner: np.ndarray, *, segments: int, tol: float, chord_tol: float,
                       max_parts: int, extra_last: np.ndarray | None = None) -> list[np.ndarray]:
     """Hull point sets of a revolved shell given by rungs (see :func:`greedy_bands`).
 
-    A band touching the axis becomes one full-revolution hull; other bands become ``wedges``
-    wedges each. ``extra_last`` (M, 2) profile points (a rim lip) join the last band. The
-    tolerance doubles until the part count is at most ``max_parts``.
+    A band touching the axis becomes one full-revolution hull; another band is cut into the
+    fewest wedges whose chords across its inner surface stay within ``chord_tol`` (the hull
+    of a wedge necessarily cuts across the concave inner arc). ``extra_last`` (M, 2) profile
+    points (a rim lip) join the last band. Both tolerances grow by half until the part count
+    is at most ``max_parts``.
     """
+    inner_r = np.asarray(inner, dtype=np.float64)[:, 0]
     while True:
         bands = greedy_bands(outer, inner, tol)
         polys = [band_polygon(outer, inner, i, j) for i, j in bands]
         if extra_last is not None:
             polys[-1] = np.vstack([polys[-1], extra_last])
-        pts = [p for poly in polys for p in revolved_hull_points(poly, segments, wedges)]
+        pts = []
+        for (i, j), poly in zip(bands, polys):
+            k = wedges_for_radius(float(inner_r[i:j + 1].max()), chord_tol, segments)
+            pts += revolved_hull_points(poly, segments, k)
         if len(pts) <= max_parts or tol > 0.05:
             return pts
-        tol *= 2.0
+        tol *= 1.5
+        chord_tol *= 1.5

@@ -19,13 +19,14 @@ import numpy as np
 
 from data.objects import materials as M
 from data.objects.build import ModelDraft, PartDraft, weld
-from data.objects.decompose import shell_hull_points, tube_hull_points
+from data.objects.decompose import revolved_hull_points, shell_hull_points, tube_hull_points
 from data.objects.geometry import arc, dedupe, revolve_split, sweep_tube
 
 STYLES = ("classic", "tapered", "flared", "barrel", "tall", "squat")
 HANDLE_SHAPES = ("C", "D", "square", "ear")
 SEGMENTS = 48
-WEDGES = 12
+MAX_PARTS = 40
+HANDLE_HULLS = 8
 
 
 def _style_params(rng: np.random.Generator, style: str) -> dict:
@@ -152,12 +153,10 @@ def generate(rng: np.random.Generator, index: int) -> ModelDraft:
     ]
     p.update(glaze=glaze_name, two_tone=bool(two_tone), decor=decor is not None)
 
-    hulls = shell_hull_points(rungs["outer"], rungs["inner"], segments=SEGMENTS, wedges=WEDGES, tol=0.001,
-                              max_parts=24, extra_last=rungs["lip"])
-    from data.objects.decompose import revolved_hull_points
-
-    hulls = revolved_hull_points(rungs["base"], SEGMENTS, WEDGES) + hulls
-    hulls += tube_hull_points(path, hw, hd, chunks=8)
+    hulls = shell_hull_points(rungs["outer"], rungs["inner"], segments=SEGMENTS, tol=0.001, chord_tol=0.0008,
+                              max_parts=MAX_PARTS - 1 - HANDLE_HULLS, extra_last=rungs["lip"])
+    hulls = revolved_hull_points(rungs["base"], SEGMENTS, 1) + hulls
+    hulls += tube_hull_points(path, hw, hd, chunks=HANDLE_HULLS)
 
     # Probe points (construction frame) for tests and users: inside the cup, in the hole.
     yc_hole = float(path[len(path) // 2, 1])
