@@ -153,6 +153,14 @@ class DroppedInstance:
 # --------------------------------------------------------------------------- mean shift
 
 
+def _distances(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Pairwise distances (..., P, Q); from coordinate differences on CUDA, where a TF32
+    matmul setting would make the matrix-product form inaccurate at millimetre scale."""
+    if x.is_cuda:
+        return torch.cdist(x, y, compute_mode="donot_use_mm_for_euclid_dist")
+    return torch.cdist(x, y)
+
+
 @torch.no_grad()
 def mean_shift(
     seeds: torch.Tensor,
@@ -182,14 +190,14 @@ def mean_shift(
     pts = points.float() - origin
     x = seeds.float() - origin
     for _ in range(max_iterations):
-        w = torch.exp(torch.cdist(x, pts).square() * inv) * mf[:, None, :]
+        w = torch.exp(_distances(x, pts).square() * inv) * mf[:, None, :]
         wsum = w.sum(-1, keepdim=True)
         new = torch.where(wsum > 1e-30, (w @ pts) / wsum.clamp_min(1e-30), x)
         shift = (new - x).norm(dim=-1).max()
         x = new
         if float(shift) < tolerance:
             break
-    density = (torch.exp(torch.cdist(x, pts).square() * inv) * mf[:, None, :]).sum(-1)
+    density = (torch.exp(_distances(x, pts).square() * inv) * mf[:, None, :]).sum(-1)
     return x + origin, density
 
 
@@ -243,7 +251,7 @@ def cluster_centre_votes(votes: torch.Tensor, cfg: VotingConfig) -> tuple[torch.
         kept = _merge_modes(all_modes.cpu().numpy(), all_dens.cpu().numpy(), cfg.merge_distance, keep_first)
         kept_t = torch.from_numpy(kept).to(dev)
         modes, dens = all_modes[kept_t], all_dens[kept_t]
-        d = torch.cdist(votes.float(), modes)  # (n, M)
+        d = _distances(votes.float(), modes)  # (n, M)
         dmin, arg = d.min(1)
         assign = torch.where(dmin <= cfg.assign_radius, arg, torch.full_like(arg, -1))
     return modes, assign

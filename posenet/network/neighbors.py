@@ -27,6 +27,7 @@ def knn(
     k: int,
     ref_valid: torch.Tensor | None = None,
     chunk_elements: int = DEFAULT_CHUNK_ELEMENTS,
+    direct_differences: bool | None = None,
 ) -> torch.Tensor:
     """Indices (B, Q, k) of the ``k`` nearest ``ref`` points of each query, nearest first.
 
@@ -38,6 +39,10 @@ def knn(
             sample has fewer than ``k`` valid ones (then the remainder are arbitrary invalid
             indices -- still in range, never NaN).
         chunk_elements: memory bound, distances per chunk (over batch x queries x refs).
+        direct_differences: distances from coordinate differences (``cdist`` without
+            matrix products) instead of one augmented matrix product. Default: on CUDA,
+            where a TF32 matmul setting would otherwise corrupt millimetre distances; the
+            product is faster on CPUs, which have no TF32.
     """
     if query.ndim != 3 or ref.ndim != 3 or query.shape[-1] != 3 or ref.shape[-1] != 3:
         raise ValueError(f"knn: query and ref must be (B, Q, 3) and (B, R, 3); got {tuple(query.shape)}, {tuple(ref.shape)}")
@@ -52,21 +57,34 @@ def knn(
     centre = ref.mean(1, keepdim=True)
     q = (query - centre).float()
     r = (ref - centre).float()
-    r_sq = (r * r).sum(-1)  # (B, R)
-    if ref_valid is not None:
-        r_sq = torch.where(ref_valid, r_sq, torch.full_like(r_sq, float("inf")))
-    # |r|^2 - 2 q.r as a single matrix product of augmented coordinates [q, 1] . [-2r, |r|^2]
-    # (the |q|^2 term is constant per query row and does not change the ranking).
-    q_aug = torch.cat([q, torch.ones_like(q[..., :1])], dim=-1)
-    r_aug_t = torch.cat([-2.0 * r, r_sq[..., None]], dim=-1).transpose(1, 2).contiguous()
     out = torch.empty(B, Q, k, dtype=torch.long, device=query.device)
     step = max(1, chunk_elements // max(1, B * R))
-    for start in range(0, Q, step):
-        d = torch.bmm(q_aug[:, start : start + step], r_aug_t)
-        if k == 1:
-            out[:, start : start + step, 0] = d.argmin(-1)
+    inf = torch.tensor(float("inf"), device=query.device)
+    direct = query.is_cuda if direct_differences is None else direct_differences
+    # Never under autocast: half-precision distances would pick wrong neighbours.
+    with torch.autocast(device_type=query.device.type, enabled=False):
+        if direct:
+            # Differences, not a matrix product: exact whatever the TF32 matmul setting.
+            def dist(qc: torch.Tensor) -> torch.Tensor:
+                d = torch.cdist(qc, r, compute_mode="donot_use_mm_for_euclid_dist")
+                return d if ref_valid is None else torch.where(ref_valid[:, None, :], d, inf)
         else:
-            out[:, start : start + step] = d.topk(k, dim=-1, largest=False, sorted=True).indices
+            r_sq = (r * r).sum(-1)  # (B, R)
+            if ref_valid is not None:
+                r_sq = torch.where(ref_valid, r_sq, inf)
+            # |r|^2 - 2 q.r as one product of augmented coordinates [q, 1] . [-2r, |r|^2]
+            # (|q|^2 is constant per query row and does not change the ranking).
+            r_aug_t = torch.cat([-2.0 * r, r_sq[..., None]], dim=-1).transpose(1, 2).contiguous()
+
+            def dist(qc: torch.Tensor) -> torch.Tensor:
+                return torch.bmm(torch.cat([qc, torch.ones_like(qc[..., :1])], dim=-1), r_aug_t)
+
+        for start in range(0, Q, step):
+            d = dist(q[:, start : start + step])
+            if k == 1:
+                out[:, start : start + step, 0] = d.argmin(-1)
+            else:
+                out[:, start : start + step] = d.topk(k, dim=-1, largest=False, sorted=True).indices
     return out
 
 

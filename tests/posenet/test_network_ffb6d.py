@@ -132,3 +132,37 @@ def test_tiny_model_training_reduces_the_loss() -> None:
     assert last["loss"] < 0.6 * first["loss"], history
     assert last["seg"] < 0.6 * first["seg"], history
     assert last["kp"] < first["kp"] and last["ctr"] < first["ctr"], history
+
+
+@pytest.mark.slow
+def test_tiny_model_overfits_synthetic_frames_end_to_end() -> None:
+    """Network + losses + voting together: after fitting two synthetic frames, voting on
+    the network's own outputs finds every box to within 2 cm and 5 degrees."""
+    import numpy as np
+
+    from data.conventions import split_sRT
+    from posenet.voting import VotingConfig, vote_poses
+
+    torch.manual_seed(0)
+    net = FFB6D(FFB6DConfig.tiny())
+    batch = synthetic_box_batch(2, 120, 160, 2048, n_objects=4, seed=11)
+    loss_fn = PoseLoss()
+    opt = torch.optim.Adam(net.parameters(), lr=2e-3)
+    for _ in range(200):
+        loss = loss_fn(net(batch), batch)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    net.eval()
+    with torch.no_grad():
+        out = net(batch)
+    assert (out["seg_logits"].argmax(1) == batch["labels"]).float().mean() > 0.99
+    results = vote_poses(out, batch["cloud"], VotingConfig())
+    for b, dets in enumerate(results):
+        assert sorted(d.class_id for d in dets) == sorted(batch["gt_class_ids"][b].tolist())
+        for d in dets:
+            R, t, _ = split_sRT(d.sRT)
+            gts = [split_sRT(batch["gt_sRT"][b, m].double().numpy()) for m in range(4)]
+            Rg, tg, _ = min(gts, key=lambda g: np.linalg.norm(g[1] - t))
+            assert np.linalg.norm(t - tg) < 0.02
+            assert np.degrees(np.arccos(np.clip((np.trace(R.T @ Rg) - 1) / 2, -1, 1))) < 5.0

@@ -61,6 +61,8 @@ def test_knn_matches_brute_force(B: int, Q: int, R: int, k: int) -> None:
     check_knn(idx, query, ref, k)
     # Chunking (here one query row at a time) changes nothing.
     torch.testing.assert_close(knn(query, ref, k, chunk_elements=1), idx)
+    # Nor does the GPU path (distances from differences instead of a matrix product).
+    check_knn(knn(query, ref, k, direct_differences=True), query, ref, k)
 
 
 def test_knn_skips_invalid_refs() -> None:
@@ -68,9 +70,10 @@ def test_knn_skips_invalid_refs() -> None:
     ref = torch.rand(2, 100, 3, generator=g)
     query = torch.rand(2, 30, 3, generator=g)
     valid = torch.rand(2, 100, generator=g) > 0.5
-    idx = knn(query, ref, 5, ref_valid=valid)
-    assert valid.gather(1, idx.flatten(1)).all()
-    check_knn(idx, query, ref, 5, valid)
+    for direct in (False, True):
+        idx = knn(query, ref, 5, ref_valid=valid, direct_differences=direct)
+        assert valid.gather(1, idx.flatten(1)).all()
+        check_knn(idx, query, ref, 5, valid)
 
 
 def test_knn_validates_arguments() -> None:
