@@ -5,7 +5,9 @@ Per sample (see :func:`data.sampling.prepare_inputs` for the inputs):
 * ``rgb`` (3, H, W), ``xyz_map`` (3, H, W), ``cloud`` (N, 9), ``choose`` (N,), ``intrinsics``;
 * ``labels`` (N,) class id per point (0 background), ``instance_labels`` (N,);
 * ``ctr_offsets`` (N, 3) = point - box centre and ``kp_offsets`` (N, 8, 3) = point -
-  corner_k (NOCS corner order), zero on background: a vote is ``point - offset``;
+  corner_k (NOCS corner order), zero on background: a vote is ``point - offset``; for
+  symmetric objects the corners are those of :func:`view_canonical_sRT` (the free rotation
+  about the symmetry axis fixed by the view), while ``gt_sRT`` keeps the original label;
 * ``gt_class_ids`` (M,), ``gt_sRT`` (M, 4, 4), ``gt_scales`` (M, 3), ``gt_handle_visible``
   (M,), ``gt_instance_ids`` (M,), padded to ``max_instances`` with class 0;
 * ``frame_id`` (str) and ``frame_index`` (int).
@@ -32,7 +34,7 @@ import numpy as np
 import torch
 from torch.utils.data import ConcatDataset, DataLoader, Dataset
 
-from data.conventions import box_corners
+from data.conventions import MUG_CLASS_ID, box_corners, is_symmetric
 from data.datasets import FrameDataset, Layout
 from data.nocs_format import Frame
 from data.sampling import InputConfig, prepare_inputs
@@ -49,6 +51,38 @@ class SampleConfig:
     inputs: InputConfig = InputConfig()
     max_instances: int = 16
     depth: DepthSource = "clean"
+
+
+def view_canonical_sRT(sRT: np.ndarray, class_id: int, handle_visible: bool) -> np.ndarray:
+    """The training-target pose of a symmetric object, its free rotation about canonical y
+    fixed by the view.
+
+    A bottle, bowl or can (or a mug whose handle is hidden) looks the same under any
+    rotation about its own y axis, so corner offsets computed from the arbitrary GT
+    rotation cannot be learnt. With ``y`` the object's up axis in the camera and ``u`` the
+    direction to the camera projected off ``y``: symmetric bodies get ``z = u`` (their x and
+    z extents are equal); a mug with a hidden handle gets its handle axis ``x = -u`` (a
+    handle the camera cannot see points away from it). Other poses are returned unchanged.
+    """
+    if not is_symmetric(class_id, handle_visible):
+        return sRT
+    sR, t = sRT[:3, :3], sRT[:3, 3]
+    s = np.cbrt(np.linalg.det(sR))
+    y = sR[:, 1] / s
+    v = -t / max(np.linalg.norm(t), 1e-12)
+    u = v - (v @ y) * y
+    if np.linalg.norm(u) < 1e-6:  # looking along the axis: any rotation is as good
+        return sRT
+    u /= np.linalg.norm(u)
+    if class_id == MUG_CLASS_ID:
+        x = -u
+        z = np.cross(x, y)
+    else:
+        z = u
+        x = np.cross(y, z)
+    out = sRT.copy()
+    out[:3, :3] = s * np.stack([x, y, z], axis=1)
+    return out
 
 
 def instance_targets(frame: Frame, inst_labels: np.ndarray, xyz: np.ndarray,
@@ -80,7 +114,8 @@ def instance_targets(frame: Frame, inst_labels: np.ndarray, xyz: np.ndarray,
             continue
         labels[sel] = inst.class_id
         inst_out[sel] = inst.instance_id
-        corners = (inst.sRT[:3, :3] @ box_corners(inst.scales).T).T + inst.sRT[:3, 3]
+        target = view_canonical_sRT(inst.sRT, inst.class_id, inst.handle_visible)
+        corners = (target[:3, :3] @ box_corners(inst.scales).T).T + target[:3, 3]
         ctr[sel] = xyz[sel] - inst.sRT[:3, 3]
         kp[sel] = xyz[sel][:, None, :] - corners[None, :, :]
     return {

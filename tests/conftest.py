@@ -10,8 +10,11 @@ import os
 
 import pytest
 
-# Tests run on the CPU renderer and must not spread over all cores of a CI machine.
+# Tests run on the CPU renderer and must not spread over all cores of a CI machine; idle
+# OpenMP threads must sleep rather than spin, or small torch ops slow down many times
+# over when the cores are shared (measured: voting 20 ms -> 1100 ms).
 os.environ.setdefault("OMP_NUM_THREADS", "2")
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 SMALL_COUNTS = {"bottle": (3, 2), "bowl": (3, 2), "can": (3, 2), "mug": (3, 2)}
 

@@ -3,7 +3,8 @@ import pytest
 import torch
 
 from data.conventions import box_corners
-from data.datamodule import PoseDataModule, PoseDataset, SampleConfig, collate
+from data.conventions import make_sRT, rot_x, rot_y
+from data.datamodule import PoseDataModule, PoseDataset, SampleConfig, collate, view_canonical_sRT
 from data.datasets import FrameDataset
 from data.sampling import InputConfig
 
@@ -26,7 +27,8 @@ def test_sample_targets_match_the_labels(tiny_dataset):
         if not sel.any():
             continue
         assert (labels[sel] == gt.class_id).all()
-        corners = (gt.sRT[:3, :3] @ box_corners(gt.scales).T).T + gt.sRT[:3, 3]
+        target = view_canonical_sRT(gt.sRT, gt.class_id, gt.handle_visible)
+        corners = (target[:3, :3] @ box_corners(gt.scales).T).T + target[:3, 3]
         votes = xyz[sel][:, None, :] - s["kp_offsets"].numpy()[sel]
         np.testing.assert_allclose(votes, np.broadcast_to(corners, votes.shape), atol=1e-5)
         ctr = xyz[sel] - s["ctr_offsets"].numpy()[sel]
@@ -76,3 +78,25 @@ def test_several_roots_are_concatenated(tiny_dataset):
     assert len(dm.pose_datasets("train")) == 2
     dm.set_epoch(3)
     assert all(p.epoch == 3 for p in dm.pose_datasets("train"))
+
+
+@pytest.mark.parametrize("class_id,handle_visible", [(1, True), (2, True), (4, False), (6, False)])
+def test_symmetric_targets_do_not_depend_on_the_free_rotation(class_id, handle_visible):
+    R = rot_x(0.6) @ rot_y(0.2)
+    base = make_sRT(R, [0.05, -0.02, 0.7], 0.2)
+    spun = make_sRT(R @ rot_y(1.9), [0.05, -0.02, 0.7], 0.2)
+    a = view_canonical_sRT(base, class_id, handle_visible)
+    b = view_canonical_sRT(spun, class_id, handle_visible)
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    np.testing.assert_allclose(a[:3, 1], base[:3, 1], atol=1e-12)  # the symmetry axis is kept
+    assert np.linalg.det(a[:3, :3]) == pytest.approx(0.2**3)
+    to_cam = -a[:3, 3] / np.linalg.norm(a[:3, 3])
+    if class_id == 6:  # the hidden handle (+x) points away from the camera
+        assert a[:3, 0] @ to_cam < 0
+    else:
+        assert a[:3, 2] @ to_cam > 0
+
+
+def test_asymmetric_targets_are_unchanged():
+    sRT = make_sRT(rot_y(0.3), [0, 0, 1], 0.1)
+    assert view_canonical_sRT(sRT, 6, True) is sRT
