@@ -142,7 +142,7 @@ def write_model(
     try:
         write_trimesh_obj(tmp / "visual.obj", visual)
         # What was written (rounded to 1 um) is the model: extents and samples come from it.
-        written = load_obj(tmp / "visual.obj")
+        written = load_obj(tmp / "visual.obj", weld=False)
         if visual.is_watertight and not written.is_watertight:
             raise RuntimeError(f"{what}: visual mesh lost watertightness when written")
         extents = written.bounds[1] - written.bounds[0]

@@ -313,8 +313,13 @@ def write_trimesh_obj(path: Path, mesh: trimesh.Trimesh) -> Path:
     return write_text_atomic(path, obj_text(mesh.vertices, mesh.faces))
 
 
-def load_obj(path: Path) -> trimesh.Trimesh:
-    """Load an OBJ written by this module as one welded mesh (no visuals)."""
+def load_obj(path: Path, weld: bool = True) -> trimesh.Trimesh:
+    """Load an OBJ written by this module as one mesh of positions and faces (no visuals).
+
+    ``weld`` merges coincident vertices (render parts duplicate them at UV seams and
+    creases); meshes written already welded (the visual union, hulls) load with
+    ``weld=False`` so that vertices closer than the file's precision stay distinct.
+    """
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"mesh file {path} does not exist")
@@ -322,7 +327,8 @@ def load_obj(path: Path) -> trimesh.Trimesh:
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise ValueError(f"mesh file {path} holds no triangles")
     mesh = trimesh.Trimesh(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces), process=False)
-    mesh.merge_vertices()
+    if weld:
+        mesh.merge_vertices(merge_tex=True, merge_norm=True)
     return mesh
 
 

@@ -132,14 +132,14 @@ class ObjectModel:
         if key not in _MESH_CACHE:
             from data.objects.geometry import load_obj
 
-            _MESH_CACHE[key] = load_obj(self.visual_file)
+            _MESH_CACHE[key] = load_obj(self.visual_file, weld=False)
         return _MESH_CACHE[key].copy()
 
     def collision_meshes(self) -> list[trimesh.Trimesh]:
         """The convex collision pieces (canonical frame, metres)."""
         from data.objects.geometry import load_obj
 
-        return [load_obj(p) for p in self.collision_parts]
+        return [load_obj(p, weld=False) for p in self.collision_parts]
 
     def parts(self, role: str) -> list[VisualPart]:
         """Render parts with the given role."""
