@@ -32,7 +32,7 @@ def _segment_distance(points: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) 
     return np.min(np.linalg.norm(points[:, None, :] - closest, axis=2), axis=1)
 
 
-def hull_excess_2d(polygon: np.ndarray, step: float = 5e-4) -> float:
+def hull_excess_2d(polygon: np.ndarray, step: float = 1e-3) -> float:
     """How far (metres) the 2-D convex hull of ``polygon`` (N, 2) reaches beyond it.
 
     The hull boundary is sampled every ``step``; each sample's distance to the polygon's
@@ -68,14 +68,27 @@ def greedy_bands(outer: np.ndarray, inner: np.ndarray, tol: float) -> list[tuple
     inner = np.asarray(inner, dtype=np.float64)
     if outer.shape != inner.shape or outer.ndim != 2 or outer.shape[1] != 2 or len(outer) < 2:
         raise ValueError(f"greedy_bands: outer and inner must both be (N >= 2, 2), got {outer.shape}, {inner.shape}")
+    def ok(i: int, j: int) -> bool:
+        return hull_excess_2d(band_polygon(outer, inner, i, j)) <= tol
+
     bands = []
     i, n = 0, len(outer)
     while i < n - 1:
-        j = i + 1
-        while j + 1 < n and hull_excess_2d(band_polygon(outer, inner, i, j + 1)) <= tol:
-            j += 1
-        bands.append((i, j))
-        i = j
+        # Longest acceptable band from rung i: gallop, then bisect (the excess grows with
+        # the band, so "acceptable" is, in practice, monotone in its end).
+        good, step = i + 1, 1
+        while good + step < n and ok(i, good + step):
+            good += step
+            step *= 2
+        bad = min(good + step, n)
+        while bad - good > 1:
+            mid = (good + bad) // 2
+            if ok(i, mid):
+                good = mid
+            else:
+                bad = mid
+        bands.append((i, good))
+        i = good
     return bands
 
 

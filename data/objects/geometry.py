@@ -278,7 +278,10 @@ def extrude_convex(polygon_xz: np.ndarray, y0: float, y1: float) -> SurfaceMesh:
 
 
 def _fmt_rows(fmt: str, rows: np.ndarray) -> str:
-    return "".join(fmt % tuple(r) for r in rows)
+    rows = np.asarray(rows)
+    if len(rows) == 0:
+        return ""
+    return (fmt * len(rows)) % tuple(rows.ravel().tolist())
 
 
 def obj_text(vertices: np.ndarray, faces: np.ndarray, normals: np.ndarray | None = None,
