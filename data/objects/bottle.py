@@ -92,10 +92,8 @@ def radius_function(p: dict):
             lo, hi = 0.1 * H, p["label_low"] * H - 0.01
             s = np.clip((y - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
             out = out - p["groove_depth"] * np.sin(np.pi * s * p["grooves"]) ** 2 * ((s > 0) & (s < 1))
-        if p["style"] == "soda" and p["waist"] > 0:
-            lo, hi = p["label_low"] * H, p["label_high"] * H
-            s = np.clip((y - lo) / (hi - lo), 0.0, 1.0)
-            out = out - p["waist"] * np.sin(np.pi * s) * 0.0  # the label band stays cylindrical
+        if p["style"] == "soda" and p["waist"] > 0:  # grip waist below the (cylindrical) label band
+            lo = p["label_low"] * H
             below = (y > 0.12 * H) & (y < lo)
             out = out - p["waist"] * np.sin(np.pi * np.clip((y - 0.12 * H) / (lo - 0.12 * H), 0, 1)) * below
         return out
@@ -145,7 +143,7 @@ def generate(rng: np.random.Generator, index: int) -> ModelDraft:
     body = revolve(prof, SEGMENTS)
     cap_prof = _cap_profile(p)
     cap = revolve(cap_prof, SEGMENTS)
-    H, R = p["height"], p["radius"]
+    H = p["height"]
 
     style = p["style"]
     if style == "wine":

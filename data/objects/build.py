@@ -78,7 +78,7 @@ def weld(meshes: list[SurfaceMesh]) -> trimesh.Trimesh:
     """One welded mesh from render meshes that share boundary rings exactly."""
     verts = np.concatenate([m.vertices for m in meshes])
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
-    faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets)])
+    faces = np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)])
     mesh = trimesh.Trimesh(verts, faces, process=False)
     mesh.merge_vertices()
     mesh.remove_unreferenced_vertices()
@@ -197,10 +197,19 @@ def write_model(
             **draft.extra_meta,
         }
         write_json_atomic(tmp / "meta.json", meta)
-        if folder.exists():
-            shutil.rmtree(folder)
+        _make_readable(tmp)
+        if folder.exists():  # a stale model: move it aside atomically, then drop it
+            trash = folder.parent / f".old-{folder.name}-{os.getpid()}"
+            os.replace(folder, trash)
+            shutil.rmtree(trash, ignore_errors=True)
         os.replace(tmp, folder)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return folder
+
+
+def _make_readable(root: Path) -> None:
+    """Temporary files are created private (0600); a database is meant to be shared."""
+    for p in [root, *root.rglob("*")]:
+        os.chmod(p, 0o755 if p.is_dir() else 0o644)

@@ -78,7 +78,7 @@ def _food_profile(p: dict) -> tuple[np.ndarray, list[int], tuple[float, float], 
     ys = np.linspace(hs, H - hs, 60)
     s = np.clip((ys - lo) / (hi - lo), 0.0, 1.0)
     r = R - p["bead_depth"] * np.sin(np.pi * s * p["beads"]) ** 2 * ((ys > lo) & (ys < hi)) if p["beads"] else ys * 0 + R
-    wall = list(zip(r[1:-1], ys[1:-1]))
+    wall = list(zip(r[1:-1], ys[1:-1], strict=True))
     top = [(R, H - hs), (rs, H - hs + 0.0008), (rs, H - 0.0008), (rs - 0.0004, H), (R - 0.001, H),
            (R - 0.0018, H - 0.0003), (R - 0.0025, H - rec), (0.0, H - rec)]
     prof = dedupe(np.array(bottom + wall + top, dtype=np.float64))

@@ -13,6 +13,8 @@ model is in place, so a database with an index is complete.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import math
 import os
@@ -32,7 +34,7 @@ THESIS_COUNTS: dict[str, tuple[int, int]] = {"bottle": (28, 22), "bowl": (121, 4
 """(train, test) model counts of the thesis's SAPIEN dataset (Figure 3.9a)."""
 
 INDEX_VERSION = 1
-GENERATOR_VERSION = 3
+GENERATOR_VERSION = 4
 """Bumped whenever a generator changes its output, so stale models are rebuilt."""
 
 
@@ -133,6 +135,29 @@ def _build_one(args: tuple[str, int, dict[str, Any]]) -> str:
     return "built"
 
 
+@contextlib.contextmanager
+def build_lock(root: Path):
+    """Exclusive lock on ``root/.build.lock`` (POSIX ``flock``) for the duration of a build.
+
+    Several jobs (SLURM array tasks, DDP ranks) may call :meth:`ObjectDatabase.ensure` on
+    the same folder at once: one builds, the others wait and then open the result.
+    """
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / ".build.lock", "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def remove_leftovers(root: Path) -> None:
+    """Delete temporary folders of a killed build (call under :func:`build_lock`)."""
+    for pattern in ("*/.tmp-*", "*/.old-*"):
+        for d in root.glob(pattern):
+            shutil.rmtree(d, ignore_errors=True)
+
+
 class ObjectDatabase:
     """A database of object models (see the module docstring).
 
@@ -200,13 +225,18 @@ class ObjectDatabase:
         """
         root = Path(root)
         counts = check_counts(counts)
+        with build_lock(root):
+            cls._build_unlocked(root, seed, counts, progress, workers)
+        return cls.open(root)
+
+    @classmethod
+    def _build_unlocked(cls, root: Path, seed: int, counts: dict[str, tuple[int, int]], progress: bool,
+                        workers: int) -> None:
         plan = plan_procedural(seed, counts)
-        root.mkdir(parents=True, exist_ok=True)
         index_file = root / "index.json"
         if index_file.exists():  # rebuilding: the old index must not outlive its models
             index_file.unlink()
-        for d in root.glob("*/.tmp-*"):  # leftovers of a killed build
-            shutil.rmtree(d, ignore_errors=True)
+        remove_leftovers(root)
         jobs = [(str(root), seed, item) for item in plan]
         bar = _progress(len(jobs), progress)
         if workers > 1:
@@ -234,23 +264,37 @@ class ObjectDatabase:
                         "path": f"{it['category']}/{it['model_id']}"} for it in plan],
         }
         write_json_atomic(index_file, index)
-        return cls.open(root)
 
     @classmethod
     def ensure(cls, root: str | os.PathLike[str], **build_kwargs: Any) -> ObjectDatabase:
         """Open ``root`` if it is complete and was built with the same seed and counts, else build it."""
         root = Path(root)
-        seed = build_kwargs.get("seed", 0)
+        unknown = set(build_kwargs) - {"seed", "counts", "progress", "workers"}
+        if unknown:
+            raise TypeError(f"ensure: unexpected build arguments {sorted(unknown)}")
+        seed = int(build_kwargs.get("seed", 0))
         counts = check_counts(build_kwargs.get("counts", THESIS_COUNTS))
+        db = cls._open_if_matching(root, seed, counts)
+        if db is not None:
+            return db
+        with build_lock(root):
+            db = cls._open_if_matching(root, seed, counts)  # another job may have built it meanwhile
+            if db is None:
+                cls._build_unlocked(root, seed, counts, bool(build_kwargs.get("progress", True)),
+                                    int(build_kwargs.get("workers", 1)))
+        return db if db is not None else cls.open(root)
+
+    @classmethod
+    def _open_if_matching(cls, root: Path, seed: int, counts: dict[str, tuple[int, int]]) -> ObjectDatabase | None:
         try:
             db = cls.open(root)
         except (FileNotFoundError, ValueError):
-            db = None
-        if (db is not None and db.index.get("source") == "procedural" and db.index.get("seed") == seed
+            return None
+        if (db.index.get("source") == "procedural" and db.index.get("seed") == seed
                 and db.index.get("generator_version") == GENERATOR_VERSION
                 and {c: tuple(v) for c, v in db.index["counts"].items()} == counts):
             return db
-        return cls.build_procedural(root, **build_kwargs)
+        return None
 
     # ----------------------------------------------------------------- queries
 

@@ -46,7 +46,7 @@ def hull_excess_2d(polygon: np.ndarray, step: float = 1e-3) -> float:
     hv = poly[hull.vertices]
     a, b = hv, np.roll(hv, -1, axis=0)
     samples = []
-    for p, q in zip(a, b):
+    for p, q in zip(a, b, strict=True):
         n = max(2, int(math.ceil(np.linalg.norm(q - p) / step)) + 1)
         samples.append(p + np.linspace(0.0, 1.0, n)[:, None] * (q - p))
     samples = np.concatenate(samples)
@@ -135,7 +135,7 @@ def tube_hull_points(path: np.ndarray, half_width: np.ndarray, half_depth: np.nd
     rings = (path[:, None, :] + grow * (a[:, None] * np.cos(psi)[None])[..., None] * n[:, None, :]
              + grow * (b[:, None] * np.sin(psi)[None])[..., None] * np.array([0, 0, 1.0]))
     edges = np.linspace(0, k - 1, chunks + 1).round().astype(int)
-    return [rings[i0:i1 + 1].reshape(-1, 3) for i0, i1 in zip(edges[:-1], edges[1:])]
+    return [rings[i0:i1 + 1].reshape(-1, 3) for i0, i1 in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def hull_mesh(points: np.ndarray) -> trimesh.Trimesh:
@@ -197,7 +197,7 @@ def shell_hull_points(outer: np.ndarray, inner: np.ndarray, *, segments: int, to
         if extra_last is not None:
             polys[-1] = np.vstack([polys[-1], extra_last])
         pts = []
-        for (i, j), poly in zip(bands, polys):
+        for (i, j), poly in zip(bands, polys, strict=True):
             k = wedges_for_radius(float(inner_r[i:j + 1].max()), chord_tol, segments)
             pts += revolved_hull_points(poly, segments, k)
         if len(pts) <= max_parts or tol > 0.05:

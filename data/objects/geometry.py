@@ -63,7 +63,7 @@ def concatenate(meshes: list[SurfaceMesh]) -> SurfaceMesh:
         np.concatenate([m.vertices for m in meshes]),
         np.concatenate([m.normals for m in meshes]),
         uvs,
-        np.concatenate([m.faces + o for m, o in zip(meshes, offsets)]),
+        np.concatenate([m.faces + o for m, o in zip(meshes, offsets, strict=True)]),
     )
 
 
@@ -110,12 +110,12 @@ def _runs(profile: np.ndarray, closed_loop: bool, crease_deg: float) -> list[np.
     if not closed_loop:
         crease[0] = crease[-1] = False
         cuts = [0] + [i for i in range(1, n - 1) if crease[i]] + [n - 1]
-        return [p[a:b + 1] for a, b in zip(cuts[:-1], cuts[1:])]
+        return [p[a:b + 1] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
     idx = np.flatnonzero(crease)
     if len(idx) == 0:
         return [np.vstack([p, p[:1]])]
     runs = []
-    for a, b in zip(idx, np.roll(idx, -1)):
+    for a, b in zip(idx, np.roll(idx, -1), strict=True):
         if b <= a:
             b += n
         runs.append(np.vstack([p[np.arange(a, b + 1) % n]]))
@@ -348,8 +348,8 @@ def revolve_split(profile: np.ndarray, cuts: list[int], segments: int = 48, *,
     if profile_signed_area(p, False) <= 0:
         raise ValueError("revolve_split: profile must run counter-clockwise around the solid")
     edges = [0, *cuts, len(p) - 1]
-    if any(b <= a for a, b in zip(edges[:-1], edges[1:])):
+    if any(b <= a for a, b in zip(edges[:-1], edges[1:], strict=True)):
         raise ValueError(f"revolve_split: cuts {cuts} must increase strictly inside the profile")
     v_ranges = v_ranges or [None] * (len(edges) - 1)
     return [revolve(p[a:b + 1], segments, partial=True, crease_deg=crease_deg, v_range=vr)
-            for (a, b), vr in zip(zip(edges[:-1], edges[1:]), v_ranges)]
+            for (a, b), vr in zip(zip(edges[:-1], edges[1:], strict=True), v_ranges, strict=True)]

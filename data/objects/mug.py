@@ -13,8 +13,6 @@ the cup stays hollow.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from data.objects import materials as M

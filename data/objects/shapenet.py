@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -41,7 +40,14 @@ from data.atomic import write_json_atomic
 from data.conventions import SHAPENET_SYNSETS, TABLETOP_CATEGORIES, category_id
 from data.objects import materials as M
 from data.objects.build import ModelDraft, PartDraft, write_model
-from data.objects.database import INDEX_VERSION, THESIS_COUNTS, ObjectDatabase, _progress
+from data.objects.database import (
+    INDEX_VERSION,
+    THESIS_COUNTS,
+    ObjectDatabase,
+    _progress,
+    build_lock,
+    remove_leftovers,
+)
 from data.objects.geometry import SurfaceMesh
 from data.objects.model import Material
 
@@ -341,12 +347,19 @@ def import_shapenet(
         dim, lo, hi = sizes[cat]
         if dim not in ("height", "width") or not 0 < lo <= hi:
             raise ValueError(f"sizes[{cat!r}] must be ('height'|'width', min > 0, max >= min), got {sizes[cat]!r}")
-    out_root.mkdir(parents=True, exist_ok=True)
+    with build_lock(out_root):
+        _import_unlocked(found, out_root, test_fraction=test_fraction, seed=seed, sizes=sizes,
+                         coacd_threshold=coacd_threshold, max_hulls=max_hulls, coacd_options=coacd_options,
+                         progress=progress)
+    return ObjectDatabase.open(out_root)
+
+
+def _import_unlocked(found: dict[str, list[tuple[str, Path]]], out_root: Path, *, test_fraction, seed: int,
+                     sizes, coacd_threshold: float, max_hulls: int, coacd_options, progress: bool) -> None:
     index_file = out_root / "index.json"
     if index_file.exists():
         index_file.unlink()
-    for d in out_root.glob("*/.tmp-*"):
-        shutil.rmtree(d, ignore_errors=True)
+    remove_leftovers(out_root)
     entries, counts = [], {}
     total = sum(len(v) for v in found.values())
     bar = _progress(total, progress)
@@ -376,7 +389,6 @@ def import_shapenet(
     index = {"version": INDEX_VERSION, "id": f"shapenet-seed{seed}", "source": "shapenet", "seed": seed,
              "importer_version": IMPORTER_VERSION, "counts": counts, "models": entries}
     write_json_atomic(index_file, index)
-    return ObjectDatabase.open(out_root)
 
 
 def _finished(folder: Path, provenance: dict[str, Any], split: str) -> bool:

@@ -124,7 +124,7 @@ def test_greedy_bands_split_a_bent_wall_but_not_a_straight_one():
     inner = outer * (0.046 / 0.05)
     bands = greedy_bands(outer, inner, 1e-3)
     assert len(bands) > 1 and bands[0][0] == 0 and bands[-1][1] == 20
-    assert all(b0[1] == b1[0] for b0, b1 in zip(bands[:-1], bands[1:]))
+    assert all(b0[1] == b1[0] for b0, b1 in zip(bands[:-1], bands[1:], strict=True))
 
 
 # --------------------------------------------------------------------------- database
@@ -371,3 +371,33 @@ def test_cli_summary(tmp_path, capsys):
     assert summary == {c: {"train": 1, "test": 1} for c in TABLETOP_CATEGORIES}
     assert ObjectDatabase.open(out).summary() == summary
     assert os.path.isfile(out / "index.json")
+
+
+def _ensure_in_child(args) -> dict:
+    root, counts = args
+    return ObjectDatabase.ensure(root, seed=4, counts=counts, progress=False).summary()
+
+
+def test_concurrent_ensure_builds_once_and_agrees(tmp_path):
+    import multiprocessing as mp
+
+    counts = {"can": (2, 1), "bowl": (1, 0)}
+    root = str(tmp_path / "shared")
+    with mp.get_context("spawn").Pool(2) as pool:
+        summaries = pool.map(_ensure_in_child, [(root, counts), (root, counts)])
+    assert summaries[0] == summaries[1] == {"bowl": {"train": 1, "test": 0}, "can": {"train": 2, "test": 1}}
+    reference = ObjectDatabase.build_procedural(tmp_path / "alone", seed=4, counts=counts, progress=False)
+    shared = {k: v for k, v in _tree_digest(Path(root)).items() if k != ".build.lock"}
+    alone = {k: v for k, v in _tree_digest(reference.root).items() if k != ".build.lock"}
+    assert shared == alone
+    meta = Path(root) / "can" / "can-0000" / "meta.json"
+    assert meta.stat().st_mode & 0o044 == 0o044  # readable by group and others: a shared database
+
+
+def test_material_rejects_out_of_range_values():
+    from data.objects.model import Material
+
+    with pytest.raises(ValueError, match="roughness"):
+        Material((0.5, 0.5, 0.5, 1.0), 1.5, 0.0)
+    with pytest.raises(ValueError, match="base_color"):
+        Material((0.5, 0.5, 1.0), 0.5, 0.0)

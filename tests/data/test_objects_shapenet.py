@@ -14,7 +14,14 @@ from data.conventions import SHAPENET_SYNSETS, rot_y
 from data.objects import bowl, mug
 from data.objects.build import union
 from data.objects.materials import srgb_to_linear
-from data.objects.shapenet import SHELL_OFFSET, SIZE_PRIORS, find_models, handle_azimuth, import_shapenet, split_ids
+from data.objects.shapenet import (
+    SHELL_OFFSET,
+    SIZE_PRIORS,
+    find_models,
+    handle_azimuth,
+    import_shapenet,
+    split_ids,
+)
 
 FAST_COACD = {"preprocess_mode": "off", "mcts_iterations": 30, "mcts_max_depth": 2, "mcts_nodes": 10,
               "resolution": 500}
