@@ -1,7 +1,8 @@
 """Object database: procedural CAD generators, ShapeNet importer, ObjectDatabase.
 
 >>> from data.objects import ObjectDatabase
->>> db = ObjectDatabase.ensure(data.paths.default_object_db(0))   # builds on first use
+>>> from data.paths import default_object_db
+>>> db = ObjectDatabase.ensure(default_object_db(0))   # builds on first use (~40 s on 2 cores)
 >>> mug = db.models("mug", "train")[0]; mug.visual_mesh(), mug.collision_meshes(), mug.handle_mesh()
 """
 

@@ -22,7 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "e.g. 0.1 for a small demo database")
     parser.add_argument("--shapenet", type=Path, default=None,
                         help="import a ShapeNetCore v2 folder (<root>/<synset>/<id>/models/model_normalized.obj) "
-                             "instead of generating procedural models")
+                             "instead of generating procedural models (models that fail are listed under "
+                             "'skipped' in index.json)")
     parser.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="build processes")
     parser.add_argument("--summary", action="store_true",
                         help='print {category: {"train": n, "test": n}} as JSON (builds first if needed)')
@@ -36,7 +37,8 @@ def run(args: argparse.Namespace) -> int:
         from data.objects.shapenet import import_shapenet
 
         out = args.out or default_object_db(args.seed).with_name(f"shapenet-seed{args.seed}")
-        db = import_shapenet(args.shapenet, out, seed=args.seed, progress=progress)
+        db = import_shapenet(args.shapenet, out, seed=args.seed, progress=progress, workers=args.workers,
+                             skip_failures=True)
     else:
         out = args.out or default_object_db(args.seed)
         counts = THESIS_COUNTS if args.counts_scale == 1.0 else scale_counts(THESIS_COUNTS, args.counts_scale)

@@ -329,12 +329,17 @@ def import_shapenet(
     max_hulls: int = 32,
     coacd_options: Mapping[str, Any] | None = None,
     progress: bool = True,
+    workers: int = 1,
+    skip_failures: bool = False,
 ) -> ObjectDatabase:
     """Build an object database in ``out_root`` from a ShapeNetCore v2 folder (see module doc).
 
     ``test_fraction``: one fraction or one per category (default: the thesis's); ``sizes``:
     the real-size prior (:data:`SIZE_PRIORS`); ``coacd_threshold`` / ``max_hulls`` /
-    ``coacd_options``: CoACD's concavity threshold, part budget and further keywords.
+    ``coacd_options``: CoACD's concavity threshold, part budget and further keywords;
+    ``workers`` processes; ``skip_failures``: leave out models that cannot be imported (a
+    mesh without triangles, a mug without a detectable handle) and list them under
+    ``skipped`` in ``index.json`` instead of raising.
     Resumable like the procedural build: finished models with the same provenance are kept;
     ``index.json`` is written last.
     """
@@ -350,44 +355,74 @@ def import_shapenet(
     with build_lock(out_root):
         _import_unlocked(found, out_root, test_fraction=test_fraction, seed=seed, sizes=sizes,
                          coacd_threshold=coacd_threshold, max_hulls=max_hulls, coacd_options=coacd_options,
-                         progress=progress)
+                         progress=progress, workers=workers, skip_failures=skip_failures)
     return ObjectDatabase.open(out_root)
 
 
+def _import_one(job: tuple) -> tuple[str, str | None]:
+    """Import one model unless finished; returns (model_id, error message or None)."""
+    cat, model_id, obj, split, target, prov, folder, coacd_threshold, max_hulls, seed, coacd_options, skip = job
+    if _finished(folder, prov, split):
+        return model_id, None
+    try:
+        draft, visual = canonical_draft(cat, obj, target, coacd_threshold=coacd_threshold, max_hulls=max_hulls,
+                                        seed=seed, coacd_options=coacd_options)
+        write_model(draft, folder, model_id=model_id, split=split, source="shapenet", provenance=prov,
+                    visual=visual)
+    except (ValueError, RuntimeError) as e:
+        if not skip:
+            raise
+        return model_id, f"{type(e).__name__}: {e}"
+    return model_id, None
+
+
 def _import_unlocked(found: dict[str, list[tuple[str, Path]]], out_root: Path, *, test_fraction, seed: int,
-                     sizes, coacd_threshold: float, max_hulls: int, coacd_options, progress: bool) -> None:
+                     sizes, coacd_threshold: float, max_hulls: int, coacd_options, progress: bool,
+                     workers: int, skip_failures: bool) -> None:
     index_file = out_root / "index.json"
     if index_file.exists():
         index_file.unlink()
     remove_leftovers(out_root)
-    entries, counts = [], {}
-    total = sum(len(v) for v in found.values())
-    bar = _progress(total, progress)
+    jobs = []
     for cat, models in found.items():
         frac = (DEFAULT_TEST_FRACTION[cat] if test_fraction is None else
                 test_fraction[cat] if isinstance(test_fraction, Mapping) else float(test_fraction))
         cid = category_id(cat)
         splits = split_ids([m for m, _ in models], frac, np.random.default_rng([seed, cid, 104729]))
         for k, (model_id, obj) in enumerate(models):
-            rng = np.random.default_rng([seed, cid, k, 15485863])
             dim, lo, hi = sizes[cat]
-            target = float(rng.uniform(lo, hi))
+            target = float(np.random.default_rng([seed, cid, k, 15485863]).uniform(lo, hi))
             prov = {"generator": "shapenet", "importer_version": IMPORTER_VERSION, "seed": seed,
                     "source_file": str(obj.resolve()), "size": round(target, 6), "coacd_threshold": coacd_threshold,
                     "max_hulls": max_hulls, "coacd_options": dict(coacd_options or {})}
-            folder = out_root / cat / model_id
-            if not _finished(folder, prov, splits[model_id]):
-                draft, visual = canonical_draft(cat, obj, target, coacd_threshold=coacd_threshold,
-                                                max_hulls=max_hulls, seed=seed, coacd_options=coacd_options)
-                write_model(draft, folder, model_id=model_id, split=splits[model_id], source="shapenet",
-                            provenance=prov, visual=visual)
-            entries.append({"category": cat, "model_id": model_id, "split": splits[model_id],
-                            "path": f"{cat}/{model_id}"})
+            jobs.append((cat, model_id, obj, splits[model_id], target, prov, out_root / cat / model_id,
+                         coacd_threshold, max_hulls, seed, dict(coacd_options or {}), skip_failures))
+    bar = _progress(len(jobs), progress)
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=workers) as ex:
+            results = []
+            for r in ex.map(_import_one, jobs):
+                results.append(r)
+                bar.update(1)
+    else:
+        results = []
+        for job in jobs:
+            results.append(_import_one(job))
             bar.update(1)
-        counts[cat] = [sum(s == "train" for s in splits.values()), sum(s == "test" for s in splits.values())]
     bar.close()
+    entries, skipped, counts = [], [], {}
+    for job, (model_id, err) in zip(jobs, results, strict=True):
+        cat, split = job[0], job[3]
+        if err is not None:
+            skipped.append({"category": cat, "model_id": model_id, "reason": err})
+            continue
+        entries.append({"category": cat, "model_id": model_id, "split": split, "path": f"{cat}/{model_id}"})
+        c = counts.setdefault(cat, [0, 0])
+        c[0 if split == "train" else 1] += 1
     index = {"version": INDEX_VERSION, "id": f"shapenet-seed{seed}", "source": "shapenet", "seed": seed,
-             "importer_version": IMPORTER_VERSION, "counts": counts, "models": entries}
+             "importer_version": IMPORTER_VERSION, "counts": counts, "models": entries, "skipped": skipped}
     write_json_atomic(index_file, index)
 
 

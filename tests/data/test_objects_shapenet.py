@@ -144,3 +144,14 @@ def test_handle_azimuth_of_a_cylinder_with_a_bump(deg, expected):
     bump = np.stack([s * math.cos(t), rng.uniform(0.03, 0.07, 800), s * math.sin(t)], axis=1)
     got = math.degrees(handle_azimuth(np.vstack([cup, bump]) + [0.3, 0, -0.2]))
     assert (got - expected + 180) % 360 - 180 == pytest.approx(0.0, abs=3.0)
+
+
+def test_skip_failures_lists_the_bad_model(tmp_path):
+    root = tmp_path / "sn"
+    d = root / SHAPENET_SYNSETS["can"] / "0bad" / "models"
+    d.mkdir(parents=True)
+    (d / "model_normalized.obj").write_text("v 0 0 0\nv 1 0 0\n")
+    db = import_shapenet(root, tmp_path / "out", categories=("can",), progress=False, skip_failures=True)
+    assert len(db) == 0
+    index = json.loads((tmp_path / "out" / "index.json").read_text())
+    assert index["skipped"][0]["model_id"] == "0bad" and "model_normalized.obj" in index["skipped"][0]["reason"]
