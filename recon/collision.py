@@ -1,0 +1,204 @@
+"""Exact penetration tests between the convex collision hulls of placed objects.
+
+Every object is the union of its model's convex collision parts (the same hulls SAPIEN
+simulates), scaled by the placement's ``mesh_scale`` and posed in the world frame.
+
+Two convex parts ``A`` and ``B`` overlap iff the origin lies inside their Minkowski
+difference ``A - B = {a - b}``, itself a convex polytope: the hull of all vertex
+differences. With the polytope's facets ``n . x + c <= 0`` (unit outward normals):
+
+* the **penetration depth** (the length of the smallest translation of ``B`` that
+  separates the parts, in any direction) is ``min_f (-c_f)`` when the origin is inside;
+* translating ``B`` by ``t u`` keeps the parts overlapping exactly for ``t`` in an
+  interval obtained by clipping the ray ``t u`` against the facets, which gives the
+  smallest **in-plane** translation that separates two unions of parts: the smallest ``t``
+  outside every part pair's interval, minimised over a fan of directions ``u`` in the
+  table plane (world x, y).
+
+Both are exact for the polytopes (up to the direction fan for the in-plane case); a gap
+``clearance`` is added by moving every facet outwards by that distance.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+if TYPE_CHECKING:
+    from data.objects.model import ObjectModel
+    from data.scene_spec import PlacedObject
+
+_CANONICAL_HULLS: dict[str, list[np.ndarray]] = {}
+
+
+def canonical_hulls(model: ObjectModel) -> list[np.ndarray]:
+    """Hull vertices (k_i, 3) of each convex collision part, canonical frame, metres (cached)."""
+    key = str(model.path)
+    if key not in _CANONICAL_HULLS:
+        parts = []
+        for mesh in model.collision_meshes():
+            v = np.unique(np.asarray(mesh.vertices, dtype=np.float64).round(9), axis=0)
+            try:
+                v = v[ConvexHull(v).vertices]
+            except QhullError:  # a degenerate (flat) part: keep its vertices as they are
+                pass
+            parts.append(v)
+        if not parts:
+            raise ValueError(f"model {model.category}/{model.model_id} has no collision parts")
+        _CANONICAL_HULLS[key] = parts
+    return _CANONICAL_HULLS[key]
+
+
+@dataclass
+class PosedHulls:
+    """The world-frame collision parts of one placed object.
+
+    ``parts`` list of (k_i, 3) hull vertices; ``lo``/``hi`` (P, 3) per-part bounding boxes.
+    """
+
+    parts: list[np.ndarray]
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @classmethod
+    def from_parts(cls, parts: list[np.ndarray]) -> PosedHulls:
+        return cls(parts, np.stack([p.min(0) for p in parts]), np.stack([p.max(0) for p in parts]))
+
+    @property
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) bounding box of the whole object."""
+        return self.lo.min(0), self.hi.max(0)
+
+    def translated(self, d: np.ndarray) -> PosedHulls:
+        d = np.asarray(d, dtype=np.float64)
+        return PosedHulls([p + d for p in self.parts], self.lo + d, self.hi + d)
+
+    @property
+    def min_z(self) -> float:
+        return float(self.lo[:, 2].min())
+
+
+def pose_hulls(model: ObjectModel, obj: PlacedObject) -> PosedHulls:
+    """World-frame collision parts of ``obj`` (a placement of ``model``)."""
+    T = obj.pose
+    s = obj.mesh_scale
+    return PosedHulls.from_parts([(v * s) @ T[:3, :3].T + T[:3, 3] for v in canonical_hulls(model)])
+
+
+def minkowski_facets(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """(F, 4) facets ``[n, c]`` (unit outward ``n``; inside: ``n . x + c <= 0``) of ``A - B``.
+
+    ``a`` (k, 3), ``b`` (m, 3) vertices of two convex parts. None when the difference is
+    degenerate (flat parts), which then never counts as overlapping.
+    """
+    diff = (a[:, None, :] - b[None, :, :]).reshape(-1, 3)
+    try:
+        return ConvexHull(diff).equations
+    except QhullError:
+        return None
+
+
+def _boxes_close(a: PosedHulls, b: PosedHulls, margin: float) -> np.ndarray:
+    """(Pa, Pb) bool: part bounding boxes closer than ``margin`` on every axis."""
+    gap = np.maximum(b.lo[None, :, :] - a.hi[:, None, :], a.lo[:, None, :] - b.hi[None, :, :])
+    return np.all(gap < margin, axis=2)
+
+
+def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0) -> float:
+    """Deepest part-pair penetration (metres) of two objects; 0 when they are apart.
+
+    With ``clearance`` > 0 the parts are grown by that gap first, so a positive value then
+    also flags parts closer than ``clearance``.
+    """
+    depth = 0.0
+    lo_a, hi_a = a.box
+    lo_b, hi_b = b.box
+    if np.any(lo_b - hi_a >= clearance) or np.any(lo_a - hi_b >= clearance):
+        return 0.0
+    close = _boxes_close(a, b, clearance)
+    for i, j in zip(*np.nonzero(close), strict=True):
+        eq = minkowski_facets(a.parts[i], b.parts[j])
+        if eq is None:
+            continue
+        c = eq[:, 3] - clearance
+        if np.all(c < 0):
+            depth = max(depth, float(np.min(-c)))
+    return depth
+
+
+def plane_directions(n: int) -> np.ndarray:
+    """(n, 3) unit vectors evenly spread in the world x-y plane."""
+    if n < 3:
+        raise ValueError(f"need at least 3 in-plane directions, got {n}")
+    a = np.arange(n) * (2 * math.pi / n)
+    return np.stack([np.cos(a), np.sin(a), np.zeros(n)], axis=1)
+
+
+def _ray_intervals(eq: np.ndarray, dirs: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per direction the parameter interval (lo, hi) of the ray ``t u`` inside the grown polytope."""
+    nu = dirs @ eq[:, :3].T  # (K, F)
+    rhs = -(eq[:, 3] - clearance)  # n . (t u) <= rhs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = rhs[None, :] / nu
+    upper = np.where(nu > 1e-12, bound, np.inf).min(axis=1)
+    lower = np.where(nu < -1e-12, bound, -np.inf).max(axis=1)
+    # A facet parallel to the ray that the origin is outside of excludes the whole ray.
+    blocked = np.any((np.abs(nu) <= 1e-12) & (rhs[None, :] < 0), axis=1)
+    lower = np.maximum(lower, 0.0)
+    empty = blocked | (lower >= upper)
+    return np.where(empty, np.inf, lower), np.where(empty, np.inf, upper)
+
+
+@dataclass
+class Separation:
+    """Smallest in-plane translation ``vector`` (3,) of object B that separates it from A."""
+
+    vector: np.ndarray
+    distance: float
+    part_pairs: int
+
+
+def separating_translation(a: PosedHulls, b: PosedHulls, clearance: float = 0.0, directions: int = 72,
+                           start_margin: float = 0.02, max_distance: float = 0.5) -> Separation:
+    """Smallest translation of ``b`` in the world x-y plane after which no part of ``b``
+    is within ``clearance`` of a part of ``a`` (zero vector when already apart).
+
+    Part pairs farther apart than the search margin cannot be reached by a shorter move,
+    so the margin doubles until the answer is shorter than it (exact up to the direction
+    fan). ``ValueError`` if no separation within ``max_distance`` exists.
+    """
+    dirs = plane_directions(directions)
+    margin = start_margin
+    while True:
+        # In-plane moves never change heights: parts whose z ranges miss each other never meet.
+        close = _boxes_close(a, b, clearance + margin)
+        z_overlap = (b.lo[None, :, 2] < a.hi[:, None, 2] + clearance) & (a.lo[:, None, 2] < b.hi[None, :, 2] + clearance)
+        pairs = list(zip(*np.nonzero(close & z_overlap), strict=True))
+        los, his = [], []
+        for i, j in pairs:
+            # Translating B by d overlaps A iff d lies in A - B.
+            eq = minkowski_facets(a.parts[i], b.parts[j])
+            if eq is None:
+                continue
+            lo, hi = _ray_intervals(eq, dirs, clearance)
+            los.append(lo)
+            his.append(hi)
+        if not los:
+            return Separation(np.zeros(3), 0.0, len(pairs))
+        lo = np.stack(los, axis=1)  # (K, P)
+        hi = np.stack(his, axis=1)
+        cand = np.concatenate([np.zeros((len(dirs), 1)), np.where(np.isfinite(hi), hi, np.nan)], axis=1)  # (K, C)
+        inside = (lo[:, None, :] <= cand[:, :, None]) & (cand[:, :, None] < hi[:, None, :] - 1e-12)
+        feasible = ~inside.any(axis=2) & np.isfinite(cand)
+        t = np.where(feasible, cand, np.inf).min(axis=1)  # (K,)
+        k = int(np.argmin(t))
+        best = float(t[k])
+        if best < margin:
+            return Separation(dirs[k] * best, best, len(pairs))
+        if margin >= max_distance:
+            raise ValueError(f"no in-plane separation shorter than {max_distance} m")
+        margin = min(2 * margin, max_distance)
