@@ -64,6 +64,7 @@ def sample_params(rng: np.random.Generator, index: int) -> dict:
                      shoulder_length=u(0.05, 0.07), neck_length=u(0.04, 0.06), body_taper=0.0, punt=0.0,
                      cap="screw", cap_length=u(0.018, 0.026), label_low=u(0.12, 0.18), label_high=u(0.42, 0.5))
     p["bottom_fillet"] = u(0.004, 0.008) if style != "sauce" else u(0.003, 0.005)
+    p["label_high"] = min(p["label_high"], p["shoulder_start"] - 0.03)  # the label ends below the shoulder
     return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in p.items()}
 
 
@@ -164,13 +165,15 @@ def generate(rng: np.random.Generator, index: int) -> ModelDraft:
     parts = [PartDraft("body", body, body_mat), PartDraft("cap", cap, cap_mat)]
     solids = [body.geometry(), cap.geometry()]
     has_label = style != "water" or rng.random() < 0.8
+    # The label stays on the body below the shoulder and follows its profile (taper, grooves).
     label_y = (p["label_low"] * H, p["label_high"] * H)
     if has_label:
-        ry = float(r(np.array([np.mean(label_y)]))[0])
-        band = np.array([(ry - 0.0003, label_y[0]), (ry + 0.0004, label_y[0]), (ry + 0.0004, label_y[1]),
-                         (ry - 0.0003, label_y[1])])
+        ys = np.linspace(label_y[0], label_y[1], 12)
+        ry = r(ys)
+        band = np.vstack([np.stack([ry - 0.0003, ys], 1)[::-1][-1:], np.stack([ry + 0.0004, ys], 1),
+                          np.stack([ry - 0.0003, ys], 1)[::-1][:-1]])
         label = revolve(band, SEGMENTS, closed_loop=True, v_range=label_y)
-        tex = M.label_texture(rng, 512, max(64, int(512 * (label_y[1] - label_y[0]) / (2 * np.pi * ry))))
+        tex = M.label_texture(rng, 512, max(64, int(512 * (label_y[1] - label_y[0]) / (2 * np.pi * float(ry.mean())))))
         parts.append(PartDraft("label", label, M.material((1.0, 1.0, 1.0), rng.uniform(0.4, 0.7), 0.0), tex))
         solids.append(label.geometry())
     p.update(glass=gname, cap_color=cname, label=bool(has_label))

@@ -34,7 +34,7 @@ THESIS_COUNTS: dict[str, tuple[int, int]] = {"bottle": (28, 22), "bowl": (121, 4
 """(train, test) model counts of the thesis's SAPIEN dataset (Figure 3.9a)."""
 
 INDEX_VERSION = 1
-GENERATOR_VERSION = 4
+GENERATOR_VERSION = 5
 """Bumped whenever a generator changes its output, so stale models are rebuilt."""
 
 

@@ -32,25 +32,33 @@ def _segment_distance(points: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) 
     return np.min(np.linalg.norm(points[:, None, :] - closest, axis=2), axis=1)
 
 
-def hull_excess_2d(polygon: np.ndarray, step: float = 1e-3) -> float:
+def hull_excess_2d(polygon: np.ndarray, step: float = 1e-3, mirror: bool = False) -> float:
     """How far (metres) the 2-D convex hull of ``polygon`` (N, 2) reaches beyond it.
 
     The hull boundary is sampled every ``step``; each sample's distance to the polygon's
     boundary is the local excess (hull boundary points are on or outside the polygon).
+    ``mirror``: measure the section through the axis of the revolved piece instead, i.e.
+    ``polygon`` together with its mirror image ``(-r, y)``: a piece touching the axis is
+    revolved into one hull, whose section is the hull of both halves (a ring at the top of
+    a bowl's base band spans a disc across the cavity).
     """
     poly = np.asarray(polygon, dtype=np.float64)
+    pts = np.vstack([poly, poly * [-1.0, 1.0]]) if mirror else poly
     try:
-        hull = ConvexHull(poly)
+        hull = ConvexHull(pts)
     except QhullError:  # degenerate (collinear) band: it is its own hull
         return 0.0
-    hv = poly[hull.vertices]
+    hv = pts[hull.vertices]
     a, b = hv, np.roll(hv, -1, axis=0)
     samples = []
     for p, q in zip(a, b, strict=True):
         n = max(2, int(math.ceil(np.linalg.norm(q - p) / step)) + 1)
         samples.append(p + np.linspace(0.0, 1.0, n)[:, None] * (q - p))
     samples = np.concatenate(samples)
-    return float(np.max(_segment_distance(samples, poly, np.roll(poly, -1, axis=0))))
+    seg_a, seg_b = poly, np.roll(poly, -1, axis=0)
+    if mirror:  # edges of both halves; the shared axis edge is interior, which cannot shrink a distance
+        seg_a, seg_b = np.vstack([seg_a, seg_a * [-1.0, 1.0]]), np.vstack([seg_b, seg_b * [-1.0, 1.0]])
+    return float(np.max(_segment_distance(samples, seg_a, seg_b)))
 
 
 def band_polygon(outer: np.ndarray, inner: np.ndarray, i: int, j: int) -> np.ndarray:
@@ -69,7 +77,8 @@ def greedy_bands(outer: np.ndarray, inner: np.ndarray, tol: float) -> list[tuple
     if outer.shape != inner.shape or outer.ndim != 2 or outer.shape[1] != 2 or len(outer) < 2:
         raise ValueError(f"greedy_bands: outer and inner must both be (N >= 2, 2), got {outer.shape}, {inner.shape}")
     def ok(i: int, j: int) -> bool:
-        return hull_excess_2d(band_polygon(outer, inner, i, j)) <= tol
+        poly = band_polygon(outer, inner, i, j)
+        return hull_excess_2d(poly, mirror=bool(poly[:, 0].min() <= 1e-9)) <= tol
 
     bands = []
     i, n = 0, len(outer)

@@ -114,6 +114,14 @@ def test_hull_excess_known_answers():
     assert hull_excess_2d(ell, step=0.001) == pytest.approx(0.25, abs=1e-3)
 
 
+def test_hull_excess_of_a_revolved_piece_sees_the_disc_across_the_axis():
+    # Convex on its own, but revolved about r = 0 its section is it plus its mirror image,
+    # a "V" whose hull spans the notch at (0, 0.2): (0, 1) is 0.8 / sqrt(1 + 0.8^2) from it.
+    piece = np.array([[0, 0], [1, 0], [1, 1], [0, 0.2]], dtype=float)
+    assert hull_excess_2d(piece, step=0.001) == pytest.approx(0.0, abs=1e-12)
+    assert hull_excess_2d(piece, step=0.001, mirror=True) == pytest.approx(0.8 / math.sqrt(1.64), abs=1e-3)
+
+
 def test_greedy_bands_split_a_bent_wall_but_not_a_straight_one():
     y = np.linspace(0, 0.1, 11)
     straight_o = np.stack([np.full(11, 0.05), y], 1)
