@@ -409,3 +409,25 @@ def test_material_rejects_out_of_range_values():
         Material((0.5, 0.5, 0.5, 1.0), 1.5, 0.0)
     with pytest.raises(ValueError, match="base_color"):
         Material((0.5, 0.5, 1.0), 0.5, 0.0)
+
+
+@pytest.mark.parametrize("category", ["bowl", "mug", "bottle", "can"])
+def test_generator_sweep_hollow_and_bounded(category):
+    """Many drafts per generator (no files): hull budget, cavity/hole probes empty, walls solid."""
+    from data.conventions import category_id
+    from data.objects.database import _generator
+
+    gen = _generator(category)
+    for i in range(36):
+        draft = gen.generate(np.random.default_rng([11, category_id(category), i]), i)
+        assert 1 <= len(draft.hulls) <= 40, (category, i, len(draft.hulls))
+        eqs = [ConvexHull(np.asarray(h)).equations for h in draft.hulls]
+
+        def inside(p, eqs=eqs):
+            p = np.asarray(p, dtype=np.float64).reshape(-1, 3)
+            return np.any([np.all(p @ e[:, :3].T + e[:, 3] <= 1e-9, axis=1) for e in eqs], axis=0)
+
+        for key in ("cavity", "handle_hole"):
+            if key in draft.probes:
+                assert not inside(draft.probes[key]).any(), (category, i, draft.params["style"], key)
+        assert inside(draft.probes["wall"]).all(), (category, i, draft.params["style"])
