@@ -8,7 +8,7 @@ Run ``python -m benchmarks.bench_objects``; prints a Markdown section and writes
 * the full thesis database (530 models) with ``--workers`` processes (default 2).
 
 Reports wall and CPU seconds (the machine may be shared), models/s, collision parts per
-model and the size on disk. ``--skip-full`` leaves out the full build (about a minute on
+model, the size on disk, and how closely the collision parts match the visual meshes. ``--skip-full`` leaves out the full build (about a minute on
 two cores).
 """
 
@@ -86,6 +86,53 @@ def parts_table(db: ObjectDatabase) -> list[str]:
     return rows
 
 
+def collision_fidelity(db: ObjectDatabase, per_category: int = 6, seed: int = 0) -> list[str]:
+    """How closely the convex parts match the visual mesh (Monte Carlo in the model's box).
+
+    * coverage: largest distance from 1000 visual-surface samples to the union of the hulls;
+    * added / lost: volume inside the hulls but outside the mesh (and the reverse) divided by
+      the mesh's surface area, i.e. a mean thickness the physics shape gains / loses.
+    """
+    import open3d as o3d
+    import trimesh
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(seed)
+    rows = ["| category | models checked | coverage max (mm) | added, mean (mm) | added, max (mm) | lost, max (mm) |",
+            "|---|---:|---:|---:|---:|---:|"]
+    for cat in THESIS_COUNTS:
+        ms = db.models(cat)[:: max(1, len(db.models(cat)) // per_category)][:per_category]
+        cov, add, lost = [], [], []
+        for m in ms:
+            mesh, hulls = m.visual_mesh(), m.collision_meshes()
+            eqs = [ConvexHull(h.vertices).equations for h in hulls]
+
+            def inside(p, eqs=eqs):
+                return np.any([np.all(p @ e[:, :3].T + e[:, 3] <= 1e-9, axis=1) for e in eqs], axis=0)
+
+            pts, _ = m.surface_points()
+            pts = pts[:1000]
+            out = ~inside(pts)
+            d = 0.0
+            if out.any():
+                hm = trimesh.util.concatenate(hulls)
+                sc = o3d.t.geometry.RaycastingScene()
+                sc.add_triangles(o3d.core.Tensor(hm.vertices.astype(np.float32)), o3d.core.Tensor(hm.faces.astype(np.uint32)))
+                d = float(sc.compute_distance(o3d.core.Tensor(pts[out].astype(np.float32))).numpy().max())
+            cov.append(d)
+            box = rng.uniform(-m.extents / 2, m.extents / 2, size=(20000, 3))
+            sc = o3d.t.geometry.RaycastingScene()
+            sc.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+            iv = sc.compute_occupancy(o3d.core.Tensor(box.astype(np.float32))).numpy().astype(bool)
+            ih = inside(box)
+            vol = float(np.prod(m.extents))
+            add.append((ih & ~iv).mean() * vol / mesh.area)
+            lost.append((iv & ~ih).mean() * vol / mesh.area)
+        rows.append(f"| {cat} | {len(ms)} | {1000 * max(cov):.2f} | {1000 * statistics.mean(add):.2f} | "
+                    f"{1000 * max(add):.2f} | {1000 * max(lost):.2f} |")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--workers", type=int, default=2, help="processes for the full build (default 2)")
@@ -133,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"| {cat} | {len(ts)} | {1000 * statistics.median(ts):.0f} | {1000 * max(ts):.0f} |")
         lines += ["", "Models of the " + ("full" if full is not None else "demo") + " database:", ""]
         lines += parts_table(full[0] if full is not None else demo_db)
+        lines += ["", "Collision parts against the visual mesh (analytic decomposition; see "
+                  "`collision_fidelity` for the definitions):", ""]
+        lines += collision_fidelity(full[0] if full is not None else demo_db)
         text = "\n".join(lines) + "\n"
         print(text)
         if not args.no_write:
