@@ -32,6 +32,7 @@ SURFACE_SAMPLES = 4096
 """Number of surface samples precomputed at build time."""
 
 _MESH_CACHE: dict[str, trimesh.Trimesh] = {}
+"""Visual meshes by path, modification time and size (per process)."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,11 @@ class ObjectModel:
 
     def visual_mesh(self) -> trimesh.Trimesh:
         """The watertight visual mesh (canonical frame, metres); a copy of a per-process cache."""
-        key = str(self.visual_file)
+        try:
+            st = self.visual_file.stat()
+        except FileNotFoundError:
+            raise FileNotFoundError(f"visual mesh {self.visual_file} of {self.category}/{self.model_id} is missing") from None
+        key = f"{self.visual_file}:{st.st_mtime_ns}:{st.st_size}"  # a rebuilt model is not served stale
         if key not in _MESH_CACHE:
             from data.objects.geometry import load_obj
 
