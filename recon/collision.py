@@ -21,6 +21,7 @@ Both are exact for the polytopes (up to the direction fan for the in-plane case)
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -102,6 +103,62 @@ def minkowski_facets(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         return None
 
 
+_SUBSETS = {k: [c for r in range(1, k + 1) for c in itertools.combinations(range(k), r)] for k in range(1, 5)}
+
+
+def _closest_on_simplex(W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Point of conv(W) (k <= 4 points, (k, 3)) nearest the origin, and the indices of the
+    smallest sub-simplex holding it (every face tried: k <= 4 keeps that cheap and exact)."""
+    best, best_idx, best_n = W[0], np.array([0]), float(W[0] @ W[0])
+    for sub in _SUBSETS[len(W)]:
+        P = W[list(sub)]
+        if len(P) == 1:
+            x, lam = P[0], np.ones(1)
+        else:
+            M = (P[1:] - P[0]).T  # (3, k-1)
+            mu, *_ = np.linalg.lstsq(M, -P[0], rcond=None)
+            lam = np.concatenate([[1.0 - mu.sum()], mu])
+            if np.any(lam < -1e-12):
+                continue
+            x = P[0] + M @ mu
+        n = float(x @ x)
+        if n < best_n - 1e-18:
+            best, best_idx, best_n = x, np.array(sub)[lam > 1e-12] if len(P) > 1 else np.array(sub), n
+    return best, best_idx
+
+
+def separation_lower_bound(a: np.ndarray, b: np.ndarray, stop_above: float, max_iter: int = 32) -> float:
+    """A lower bound (metres) on the distance between two convex parts; 0 when they touch.
+
+    GJK on the Minkowski difference ``A - B``: the simplex's point nearest the origin gives
+    the search direction, the support value along it bounds the distance from below (a
+    separating plane). Returns as soon as that bound exceeds ``stop_above``, or the
+    converged distance; a cheap filter in front of the exact hull computations.
+    """
+    def support(v: np.ndarray) -> np.ndarray:  # point of A - B minimising d . v
+        return a[int(np.argmin(a @ v))] - b[int(np.argmax(b @ v))]
+
+    W = np.array([a.mean(0) - b.mean(0)])
+    x = W[0]
+    lower = 0.0
+    for _ in range(max_iter):
+        n = float(np.linalg.norm(x))
+        if n < 1e-9:
+            return 0.0
+        s = support(x)
+        lower = max(lower, float(s @ x) / n)
+        if lower > stop_above or n - lower < 1e-7:
+            return max(lower, 0.0)
+        if np.any(np.all(np.abs(W - s) < 1e-15, axis=1)):
+            break  # no progress possible in floating point
+        W = np.vstack([W, s])
+        x, keep = _closest_on_simplex(W)
+        W = W[keep]
+        if len(W) == 4:  # a full tetrahedron around the origin: overlapping
+            return 0.0
+    return max(lower, 0.0)
+
+
 def _boxes_close(a: PosedHulls, b: PosedHulls, margin: float) -> np.ndarray:
     """(Pa, Pb) bool: part bounding boxes closer than ``margin`` on every axis."""
     gap = np.maximum(b.lo[None, :, :] - a.hi[:, None, :], a.lo[:, None, :] - b.hi[None, :, :])
@@ -121,6 +178,8 @@ def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0) -> f
         return 0.0
     close = _boxes_close(a, b, clearance)
     for i, j in zip(*np.nonzero(close), strict=True):
+        if separation_lower_bound(a.parts[i], b.parts[j], clearance) > clearance:
+            continue
         eq = minkowski_facets(a.parts[i], b.parts[j])
         if eq is None:
             continue
@@ -180,6 +239,9 @@ def separating_translation(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
         pairs = list(zip(*np.nonzero(close & z_overlap), strict=True))
         los, his = [], []
         for i, j in pairs:
+            # Parts farther apart than the margin cannot be reached by a shorter move.
+            if separation_lower_bound(a.parts[i], b.parts[j], clearance + margin) > clearance + margin:
+                continue
             # Translating B by d overlaps A iff d lies in A - B.
             eq = minkowski_facets(a.parts[i], b.parts[j])
             if eq is None:

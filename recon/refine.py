@@ -219,17 +219,19 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
     while pens:
         for _ in range(cfg.max_iterations):
             report.iterations += 1
+            moved = 0.0
             for _, i, j in pens:
                 sep = separating_translation(bodies[i].hulls, bodies[j].hulls, cfg.clearance_m, cfg.directions)
                 if sep.distance == 0:
                     continue
                 a = bodies[i].move(-0.5 * sep.vector, cfg.max_translation_m)
                 rest = sep.vector + a  # what i could not take (it sits at its bound), j takes
-                bodies[j].move(rest, cfg.max_translation_m)
+                b = bodies[j].move(rest, cfg.max_translation_m)
                 bodies[i].pushes += 1
                 bodies[j].pushes += 1
+                moved += float(np.linalg.norm(a) + np.linalg.norm(b))
             pens = [p for p in _penetrations(bodies, margin) if p[1] not in dropped and p[2] not in dropped]
-            if not pens:
+            if not pens or moved < 1e-7:  # resolved, or everyone involved sits at its bound
                 break
         if not pens:
             break
