@@ -1,8 +1,10 @@
 """``python -m grasp``: the grasping stage's command line.
 
 Subcommands:
-  assets    prepare the cleaned Panda URDF, convex collision meshes and SRDF under the
-            cache folder (idempotent; ``scripts/setup.sh`` runs it)
+  assets     prepare the cleaned Panda URDF, convex collision meshes and SRDF under the
+             cache folder (idempotent; ``scripts/setup.sh`` runs it)
+  benchmark  grasp every object of every scene once with a method (oracle, recon,
+             antipodal); resumable, writes attempts.jsonl, summary.md and summary.json
 """
 
 from __future__ import annotations
@@ -33,14 +35,54 @@ def _run_assets(args: argparse.Namespace) -> int:
     return 0
 
 
+METHODS = ("oracle", "recon", "antipodal")
+"""Kept here, not imported from grasp.benchmark, so that ``assets`` does not load SAPIEN."""
+
+
+def _add_benchmark(parser: argparse.ArgumentParser) -> None:
+    from grasp.antipodal import COST_VARIANTS
+
+    parser.add_argument("--config", default="configs/grasp/default.yaml", help="grasp config YAML")
+    parser.add_argument("--method", required=True, choices=METHODS)
+    parser.add_argument("--scenes", required=True,
+                        help="folder (its grasp/*/scene.json, */scene.json or *.json) or glob of SceneSpec files")
+    parser.add_argument("--twins", default=None,
+                        help="folder of reconstructed specs <scene_id>.json or <scene_id>/scene.json (recon)")
+    parser.add_argument("--objects", default=None,
+                        help="object database folder (default: each spec's object_db, under <cache>/objects)")
+    parser.add_argument("--limit", type=int, default=None, help="only the first N scenes")
+    parser.add_argument("--out", required=True, help="output folder (attempts.jsonl, summary.md, summary.json)")
+    parser.add_argument("--cost", choices=COST_VARIANTS, default=None, help="override antipodal.cost")
+    parser.add_argument("--noisy", action="store_true", help="SimKinect depth for the antipodal baseline")
+    parser.add_argument("--save-trajectories", action="store_true",
+                        help="also write each attempt's joint commands to <out>/trajectories/")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _run_benchmark(args: argparse.Namespace) -> int:
+    from grasp.benchmark import load_config, run_benchmark
+
+    if args.noisy and args.method != "antipodal":
+        raise SystemExit("--noisy applies to the antipodal baseline only")
+    cfg = load_config(args.config).with_overrides(cost=args.cost, noisy=True if args.noisy else None)
+    summary = run_benchmark(args.scenes, args.method, cfg, args.out, twins=args.twins,
+                            progress=not args.no_progress, limit=args.limit, objects=args.objects,
+                            save_trajectories=args.save_trajectories)
+    print(summary.to_markdown())
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m grasp", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     _add_assets(sub.add_parser("assets", help="prepare the Panda assets"))
+    _add_benchmark(sub.add_parser("benchmark", help="run a grasp benchmark"))
     args = parser.parse_args(argv)
     if args.command == "assets":
         return _run_assets(args)
+    if args.command == "benchmark":
+        return _run_benchmark(args)
     parser.error(f"unknown command {args.command!r}")
     return 2
 
