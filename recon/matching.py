@@ -239,6 +239,11 @@ def chamfer_scores(observed: torch.Tensor, bank: ModelBank, target_extents: torc
 _BANKS: dict[tuple, ModelBank] = {}
 
 
+def clear_model_cache() -> None:
+    """Forget the stacked model samples shared by all matchers (e.g. to time a cold start)."""
+    _BANKS.clear()
+
+
 class ModelMatcher:
     """Matches detections against the models of an object database (banks cached per class)."""
 

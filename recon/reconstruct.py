@@ -224,10 +224,19 @@ def _valid(det: Detection, min_score: float) -> str | None:
 
 
 def _instance_ids(dets: list[Detection]) -> list[int]:
+    """Twin instance ids: the detections' own where positive and unique (oracle detections
+    carry the ground-truth ids, which the metrics then pair by), fresh ones otherwise."""
     ids = [int(d.instance_id) for d in dets]
-    if all(i > 0 for i in ids) and len(set(ids)) == len(ids):
-        return ids
-    return list(range(1, len(dets) + 1))
+    out, used = [], set()
+    fresh = max([0, *ids]) + 1
+    for i in ids:
+        if i > 0 and i not in used:
+            out.append(i)
+        else:
+            out.append(fresh)
+            fresh += 1
+        used.add(out[-1])
+    return out
 
 
 def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDatabase,
