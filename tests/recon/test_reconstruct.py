@@ -174,3 +174,22 @@ def test_comparison_picture(recon_scene_dir, small_db, tmp_path):
     img = cv2.imread(str(path))
     assert img.shape == (2 * 72, 2 * 96, 3)
     assert img.std() > 5  # not a blank picture
+
+
+def test_database_is_found_from_dataset_json_and_never_built(small_db, tmp_path):
+    from data.atomic import write_json_atomic
+    from data.config import DatasetConfig, ObjectsConfig
+    from recon.__main__ import find_database
+
+    scene = tmp_path / "ds" / "test" / "test_00000"
+    scene.mkdir(parents=True)
+    cfg = DatasetConfig(objects=ObjectsConfig(root=str(small_db.root)))
+    write_json_atomic(tmp_path / "ds" / "dataset.json", {"config": json.loads(json.dumps(cfg.to_dict(), default=str))})
+    assert find_database(scene, None).root == small_db.root
+    missing = DatasetConfig(objects=ObjectsConfig(root=str(tmp_path / "no-db")))
+    write_json_atomic(tmp_path / "ds" / "dataset.json", {"config": json.loads(json.dumps(missing.to_dict(), default=str))})
+    with pytest.raises(FileNotFoundError, match="no-db"):
+        find_database(scene, None)
+    assert not (tmp_path / "no-db").exists()
+    with pytest.raises(FileNotFoundError, match="--db"):
+        find_database(tmp_path, None)
