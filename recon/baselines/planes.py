@@ -6,16 +6,21 @@ It uses only what a segmentation gives (each object's class and observed points)
 1. **Planes**: dominant planes are extracted by repeated RANSAC (Open3D ``segment_plane``)
    from the observed points of the object and, once per model, from the model's surface
    samples. A RANSAC plane is kept only if enough of its inliers also have normals within
-   ``normal_tolerance_deg`` of it: without that test a band of a cylinder as thin as the
-   inlier threshold passes for a plane. Normals point out of the object.
+   ``normal_tolerance_deg`` of it and, on the exact model surfaces, most inliers' normals
+   agree with it to ``model_normal_spread_deg``: without these tests a band of a cylinder (or
+   of its facets) as thick as the inlier threshold passes for a plane. Normals point out of
+   the object.
 2. **Observed box**: a gravity-aligned oriented box: the minimum-area rectangle of the
-   points' footprint, from the table top to the highest point.
+   points' footprint, from the table top to the highest point (99.5th percentile). From a
+   single top-down view this box is only as good as the points: the thin rim of a mug or
+   bowl is barely observed, so its box can come out too low and too narrow (the original
+   works on a fused multi-view mesh).
 3. **Coarse match**: every model of the class in each of the 24 axis-aligned orientations
    (the rotation group of the cube) relative to the observed box, scored by
    ``w_size`` x the relative box size difference + ``w_plane`` x the plane pose difference
    (per observed plane, the best model plane's normal angle in radians plus its offset
-   over ``plane_offset_scale_m``) + ``w_up`` x the angle (radians) between the model's up
-   axis and world +z. Models without planes are not used when any model of the class has
+   over ``plane_offset_scale_m``; a fixed cost when no model plane is within the gates)
+   + ``w_up`` x the angle (radians) between the model's up axis and world +z. Models without planes are not used when any model of the class has
    one, as in the original; the plane term is dropped for an observation without planes.
 4. **Fine alignment**: the ``candidates`` best models (each in its best orientation) are refined by
    Levenberg-Marquardt (``scipy.optimize.least_squares(method="lm")``) over 4 DoF: one
@@ -59,7 +64,8 @@ class PlanesConfig:
 
     plane_threshold_m: float = 0.003
     normal_tolerance_deg: float = 10.0
-    min_plane_fraction: float = 0.06
+    model_normal_spread_deg: float = 3.0
+    min_plane_fraction: float = 0.03
     min_plane_points: int = 40
     max_planes: int = 6
     ransac_iterations: int = 300
@@ -67,8 +73,11 @@ class PlanesConfig:
     max_observed_points: int = 4096
     w_size: float = 1.0
     w_plane: float = 1.0
-    w_up: float = 1.0
+    w_up: float = 3.0
     plane_offset_scale_m: float = 0.01
+    plane_gate_deg: float = 20.0
+    plane_gate_m: float = 0.02
+    plane_unmatched_cost: float = 1.0
     size_scale_m: float = 0.01
     candidates: int = 5
     lm_max_nfev: int = 200
@@ -100,8 +109,15 @@ def _estimate_normals(points: np.ndarray, viewpoint: np.ndarray | None) -> np.nd
     return n
 
 
-def extract_planes(points: np.ndarray, normals: np.ndarray, cfg: PlanesConfig, seed: int = 0) -> list[Plane]:
-    """Dominant planes of a point set (n, 3) with outward normals (n, 3), largest first."""
+def extract_planes(points: np.ndarray, normals: np.ndarray, cfg: PlanesConfig, seed: int = 0,
+                   max_spread_deg: float | None = None) -> list[Plane]:
+    """Dominant planes of a point set (n, 3) with outward normals (n, 3), largest first.
+
+    ``max_spread_deg``: for exact (noise-free) normals, at least half of the inliers'
+    normals must also lie within this angle of the plane's: on a band of a curved (or finely
+    faceted) surface the normals fan out evenly over the whole tolerance, on a flat face
+    (even one with rounded edges) most of them agree.
+    """
     import open3d as o3d
 
     pts, nrm = np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
@@ -122,7 +138,11 @@ def extract_planes(points: np.ndarray, normals: np.ndarray, cfg: PlanesConfig, s
         n /= np.linalg.norm(n)
         agree = np.abs(nrm[idx] @ n) >= cos_tol
         good = idx[agree]
-        if len(good) >= need:
+        flat = True
+        if max_spread_deg is not None and len(good):
+            core = np.abs(nrm[good] @ n) >= math.cos(math.radians(max_spread_deg))
+            flat = float(np.mean(core)) >= 0.5
+        if len(good) >= need and flat:
             if float(np.mean(nrm[good] @ n)) < 0:
                 n = -n
             planes.append(Plane(n, pts[good].mean(0), int(len(good))))
@@ -208,7 +228,8 @@ def model_planes(model: ObjectModel, cfg: PlanesConfig) -> list[Plane]:
     key = (str(model.path), cfg.model_points)
     if key not in _MODEL_PLANES:
         pts, nrm = model.surface_points()
-        _MODEL_PLANES[key] = extract_planes(pts[: cfg.model_points], nrm[: cfg.model_points], cfg, cfg.seed)
+        _MODEL_PLANES[key] = extract_planes(pts[: cfg.model_points], nrm[: cfg.model_points], cfg, cfg.seed,
+                                            max_spread_deg=cfg.model_normal_spread_deg)
     return _MODEL_PLANES[key]
 
 
@@ -228,21 +249,28 @@ class Candidate:
 
 def _plane_pairs(obs: list[Plane], mod: list[Plane], R: np.ndarray, centre: np.ndarray, s: float,
                  cfg: PlanesConfig) -> tuple[float, list[tuple[int, int]]]:
-    """Mean plane pose difference and the (observed, model) plane pairs it used."""
+    """Mean plane pose difference and the (observed, model) plane pairs it used.
+
+    Each observed plane is paired with the model plane of the smallest difference (normal
+    angle in radians + offset / ``plane_offset_scale_m``); a pair beyond the gates
+    (``plane_gate_deg``, ``plane_gate_m``) is no correspondence: the observed plane then
+    counts as unexplained (cost ``plane_unmatched_cost``) and gives the alignment no residual.
+    """
     if not obs or not mod:
         return 0.0, []
     total, pairs = 0.0, []
+    normals = np.stack([R @ pm.normal for pm in mod])
+    centres = np.stack([R @ (s * pm.centre) + centre for pm in mod])
     for i, po in enumerate(obs):
-        best, bj = math.inf, -1
-        for j, pm in enumerate(mod):
-            n = R @ pm.normal
-            c = R @ (s * pm.centre) + centre
-            ang = math.acos(float(np.clip(n @ po.normal, -1.0, 1.0)))
-            off = abs(float(po.normal @ (c - po.centre))) / cfg.plane_offset_scale_m
-            if ang + off < best:
-                best, bj = ang + off, j
-        total += best
-        pairs.append((i, bj))
+        ang = np.arccos(np.clip(normals @ po.normal, -1.0, 1.0))
+        off = np.abs((centres - po.centre) @ po.normal)
+        cost = ang + off / cfg.plane_offset_scale_m
+        j = int(np.argmin(cost))
+        if ang[j] <= math.radians(cfg.plane_gate_deg) and off[j] <= cfg.plane_gate_m:
+            total += float(cost[j])
+            pairs.append((i, j))
+        else:
+            total += cfg.plane_unmatched_cost
     return total / len(obs), pairs
 
 
