@@ -18,6 +18,7 @@ import argparse
 import gc
 import json
 import logging
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -97,8 +98,10 @@ def _check_dataset_config(out: Path, cfg: DatasetConfig) -> None:
 
 
 def generate(cfg: DatasetConfig, out: str | Path, shard: tuple[int, int] = (0, 1), progress: bool = True,
-             sets: list[str] | None = None) -> GenerationSummary:
-    """Generate (or resume) a dataset into ``out``; returns what was done."""
+             sets: list[str] | None = None, render: bool = True) -> GenerationSummary:
+    """Generate (or resume) a dataset into ``out``; returns what was done.
+
+    ``render=False`` samples (or loads) the scene specs only."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -128,6 +131,9 @@ def generate(cfg: DatasetConfig, out: str | Path, shard: tuple[int, int] = (0, 1
             specs[(name, k)] = spec
             summary.scenes_sampled += 1
     summary.stage_seconds["scenes"] = time.perf_counter() - t1
+    if not render:
+        summary.seconds = time.perf_counter() - t0
+        return summary
 
     # Stage 2: frames.
     t2 = time.perf_counter()
@@ -179,13 +185,60 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shard", default="0/1", help="i/n: generate every n-th scene starting at i")
     parser.add_argument("--sets", default=None, help="comma-separated scene sets to generate (default: all)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--scenes-only", action="store_true", help="sample the scene specs, render nothing")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="processes rendering in parallel (each takes every n-th scene of this shard)")
+
+
+def run_parallel(args: argparse.Namespace, cfg: DatasetConfig) -> GenerationSummary:
+    """Sample the scenes once, then render with ``args.workers`` shard processes; the
+    parent shows one progress bar by counting finished frames."""
+    from tqdm import tqdm
+
+    sets = args.sets.split(",") if args.sets else None
+    i_shard, n_shard = parse_shard(args.shard)
+    t0 = time.perf_counter()
+    summary = generate(cfg, args.out, (i_shard, n_shard), progress=not args.no_progress, sets=sets, render=False)
+    out = Path(args.out)
+    n_views = len(camera_poses(cfg.viewpoints))
+    expected = sum(len(sc.view_indices(n_views)) for name, sc in cfg.sets.items() if sets is None or name in sets
+                   for k in range(sc.count) if k % n_shard == i_shard)
+
+    def done() -> int:
+        return sum(1 for _ in out.rglob("*_meta.json"))
+
+    before = done()
+    procs = []
+    for w in range(args.workers):
+        # worker w of shard i/n renders scenes k with k % (n * workers) == i + n * w
+        shard = f"{i_shard + n_shard * w}/{n_shard * args.workers}"
+        cmd = [sys.executable, "-m", "data", "generate", "--config", args.config, "--out", str(out),
+               "--shard", shard, "--no-progress"] + (["--sets", args.sets] if args.sets else [])
+        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+    with tqdm(total=expected, initial=before, desc="frames", disable=args.no_progress, unit="frame") as bar:
+        while any(p.poll() is None for p in procs):
+            time.sleep(1.0)
+            bar.update(done() - bar.n)
+        bar.update(done() - bar.n)
+    failed = [p.args[-1] for p in procs if p.returncode != 0]
+    if failed:
+        raise RuntimeError(f"generation workers failed: {failed}; rerun the same command to resume")
+    summary.frames_rendered = done() - before
+    summary.frames_skipped = before
+    summary.seconds = time.perf_counter() - t0
+    return summary
 
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     cfg = DatasetConfig.from_yaml(args.config)
-    summary = generate(cfg, args.out, parse_shard(args.shard), progress=not args.no_progress,
-                       sets=args.sets.split(",") if args.sets else None)
+    if args.workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {args.workers}")
+    if args.workers > 1 and not args.scenes_only:
+        summary = run_parallel(args, cfg)
+    else:
+        summary = generate(cfg, args.out, parse_shard(args.shard), progress=not args.no_progress,
+                           sets=args.sets.split(",") if args.sets else None, render=not args.scenes_only)
     print(json.dumps({"out": str(args.out), **summary.__dict__, "frames_per_second": summary.frames_per_second}),
           file=sys.stdout)
     return 0

@@ -71,6 +71,17 @@ def test_killed_and_resumed_equals_uninterrupted(tmp_path, small_db):
     leftovers = [p for p in resumed.rglob(".*") if p.is_file()]
     assert not leftovers
     assert digest(resumed) == digest(full)
+    # Two worker processes produce the same bytes as one.
+    parallel = tmp_path / "parallel"
+    subprocess.run(cmd + ["--out", str(parallel), "--workers", "2"], check=True, env=env, capture_output=True)
+    assert digest(parallel) == digest(full)
+
+
+def test_scenes_only_renders_nothing(tmp_path, small_db):
+    cfg = DatasetConfig.from_yaml(small_config(tmp_path, small_db.root))
+    s = generate(cfg, tmp_path / "specs", progress=False, render=False)
+    assert s.scenes_sampled == 3 and s.frames_rendered == 0
+    assert not list((tmp_path / "specs").rglob("*.png"))
 
 
 def test_config_errors_name_the_culprit(tmp_path, small_db):
