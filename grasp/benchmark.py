@@ -307,21 +307,25 @@ def _attempt_key(scene_id: str, target_id: int, variant: dict[str, Any]) -> str:
     return json.dumps([scene_id, int(target_id), variant], sort_keys=True)
 
 
-def read_attempts(path: Path) -> list[dict[str, Any]]:
-    """The JSON lines of an attempts file; a torn last line (killed writer) is ignored."""
+def read_attempts(path: str | os.PathLike[str], repair: bool = False) -> list[dict[str, Any]]:
+    """The JSON lines of an attempts file. A torn last line (the writer was killed) is
+    ignored, and with ``repair`` cut from the file, so that appending can go on."""
+    path = Path(path)
     if not path.is_file():
         return []
     rows = []
-    lines = path.read_text().splitlines()
+    text = path.read_text()
+    lines = text.splitlines()
     for k, line in enumerate(lines):
         if not line.strip():
             continue
         try:
             rows.append(json.loads(line))
         except json.JSONDecodeError:
-            if k == len(lines) - 1:
-                break  # the run was killed while writing it: redo that attempt
-            raise ValueError(f"{path}: line {k + 1} is not valid JSON") from None
+            if k != len(lines) - 1:
+                raise ValueError(f"{path}: line {k + 1} is not valid JSON") from None
+            if repair:  # the run was killed while writing it: that attempt is redone
+                write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in rows))
     return rows
 
 
@@ -329,12 +333,7 @@ def _append_line(path: Path, row: dict[str, Any]) -> None:
     from data.atomic import json_default
 
     text = json.dumps(row, default=json_default)
-    with open(path, "a+b") as f:
-        f.seek(0, os.SEEK_END)
-        if f.tell() > 0:
-            f.seek(-1, os.SEEK_END)
-            if f.read(1) != b"\n":
-                f.write(b"\n")  # a torn line from a killed run stays on its own line
+    with open(path, "ab") as f:
         f.write(text.encode() + b"\n")
         f.flush()
         os.fsync(f.fileno())
@@ -370,7 +369,7 @@ def run_benchmark(scene_paths: str | os.PathLike[str] | Sequence[str | os.PathLi
     variant: dict[str, Any] = {"method": method, "cost": cfg.antipodal.cost}
     if method == "antipodal":
         variant["noisy_depth"] = cfg.explore.noisy_depth
-    existing = read_attempts(attempts_file)
+    existing = read_attempts(attempts_file, repair=True)
     for row in existing:
         if row.get("variant") == variant and row.get("config_digest") != digest:
             raise ValueError(f"{attempts_file} holds {method} attempts made with another configuration "

@@ -78,6 +78,10 @@ class ExecutionConfig:
       axis) with many points outranks a clean antipodal grasp. 0.5 (45 deg on average)
       keeps the normals inside the pads' friction cone (PhysX averages the finger's 2.0 and
       an object's 0.6: mu 1.3, 52 deg) and admits a bottle's tapered neck. 0 disables it.
+    * ``reject_foreign_between``: drop candidates with points of another object between
+      the fingers (the sampler counts every point there as part of what it grasps: two
+      neighbouring mug walls 5 cm apart look like one graspable wall, and closing squeezes
+      the neighbour along).
     * ``check_approach_sweep`` / ``sweep_margin``: drop candidates whose open gripper,
       moved along the approach from the pre-grasp, passes within ``sweep_margin`` of a
       target point (the planner ignores the target on the approach).
@@ -89,11 +93,11 @@ class ExecutionConfig:
     * ``close_speed`` (m/s per finger): the finger target moves from the open position
       towards 0 at this speed (a real gripper's closing speed); a step target would drive
       the fingers at up to ~1 m/s, 4 mm per physics step, through a bowl's rim.
-    * ``close_s``: after that ramp the finger target is ``close_target`` (m per finger) until
-      ``close_s`` seconds after closing began. A
-      target below the closed position (0) makes each finger drive squeeze with its force
-      limit (``RobotConfig.gripper_force_limit``) whatever the object's width; a target
-      of 0 would squeeze a 9 mm bowl rim with only stiffness x 4.5 mm = 4.5 N.
+    * ``close_s``: after that ramp the finger target is ``close_target`` (m per finger)
+      until ``close_s`` seconds after closing began. A target below the closed position (0)
+      makes each finger drive squeeze with its force limit
+      (``RobotConfig.gripper_force_limit``) whatever the object's width; a target of 0
+      would squeeze a 9 mm bowl rim with only stiffness x 4.5 mm = 4.5 N.
     * ``hold_s``: the hold after the lift.
     """
 
@@ -101,6 +105,7 @@ class ExecutionConfig:
     sample_rounds: int = 8
     min_valid_candidates: int = 20
     min_alignment: float = 0.5
+    reject_foreign_between: bool = True
     check_approach_sweep: bool = True
     sweep_margin: float = 0.002
     check_lift_before: bool = True
@@ -418,6 +423,14 @@ class PlanningScene:
                 planner.remove_point_cloud(name)
 
 
+def foreign_between(candidate: GraspCandidate, points: np.ndarray,
+                    gripper: GripperGeometry = PANDA_GRIPPER) -> bool:
+    """Are any of ``points`` (N, 3; another object's) in the open gripper's closing region?"""
+    T = candidate.pose_world
+    q = (np.asarray(points) - T[:3, 3]) @ T[:3, :3]
+    return bool(gripper.closing_region().contains(q).any())
+
+
 def sweep_collides(candidate: GraspCandidate, points: np.ndarray, distance: float, margin: float,
                    gripper: GripperGeometry = PANDA_GRIPPER) -> bool:
     """Does the open gripper hit any of ``points`` (N, 3) on its way from ``distance`` m
@@ -530,11 +543,23 @@ def plan_grasp(planner: GraspPlanner, scene: PlanningScene, q_start: np.ndarray,
     """
     candidates, rejections = sample_candidates(sampler, scene, cfg)
     n_valid = len(candidates)
+    if cfg.reject_foreign_between and candidates:
+        from scipy.spatial import cKDTree
+
+        others = scene.points[scene.obstacle_mask]
+        if len(others):
+            tree = cKDTree(others)
+            reach = sampler.gripper.bounding_radius()
+            kept = [c for c in candidates
+                    if not foreign_between(c, others[tree.query_ball_point(c.pose_world[:3, 3], reach)], sampler.gripper)]
+            rejections["foreign_between"] = len(candidates) - len(kept)
+            candidates = kept
     if cfg.check_approach_sweep:
         target = scene.points[scene.target_mask]
         d = planner.config.pregrasp_distance
-        candidates = [c for c in candidates if not sweep_collides(c, target, d, cfg.sweep_margin, sampler.gripper)]
-        rejections["sweep_collides"] = n_valid - len(candidates)
+        kept = [c for c in candidates if not sweep_collides(c, target, d, cfg.sweep_margin, sampler.gripper)]
+        rejections["sweep_collides"] = len(candidates) - len(kept)
+        candidates = kept
     if not candidates:
         alone = scene.target_alone()
         graspable = bool(sample_candidates(sampler, alone, cfg)[0]) if n_valid == 0 else True

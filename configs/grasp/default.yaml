@@ -97,6 +97,7 @@ execution:                        # grasp.executor.ExecutionConfig
   sample_rounds: 8                # rerun the sampler (next seed) until min_valid_candidates
   min_valid_candidates: 20
   min_alignment: 0.5              # mean (n . y)^2 of the counted normals; 0 = off
+  reject_foreign_between: true    # no other object's points between the fingers
   check_approach_sweep: true
   sweep_margin: 0.002
   check_lift_before: true

@@ -19,6 +19,7 @@ from grasp.executor import (
     JointTrajectory,
     PlanningScene,
     TargetGeometry,
+    foreign_between,
     holding,
     interpolate_to_steps,
     plan_grasp,
@@ -122,6 +123,14 @@ def test_executor_records_what_it_sends_and_replay_reproduces_it(small_db, small
 
 def _candidate(T: np.ndarray) -> GraspCandidate:
     return GraspCandidate(T, 0.05, -1.0, 10)
+
+
+def test_points_of_another_object_between_the_fingers_are_seen():
+    cand = _candidate(np.eye(4))
+    assert foreign_between(cand, np.array([[0.0, 0.02, 0.0]]))  # between the pads
+    assert not foreign_between(cand, np.array([[0.0, 0.06, 0.0]]))  # beyond the +y finger
+    assert not foreign_between(cand, np.array([[0.0, 0.0, 0.03]]))  # beyond the fingertips
+    assert not foreign_between(cand, np.zeros((0, 3)))
 
 
 def test_sweep_check_sees_points_behind_the_fingers():
