@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import json
 import os
 import tempfile
@@ -354,6 +355,23 @@ class TargetGeometry:
             planner.attach_mesh(self.mesh_path, T_tcp_obj, qpos)
         else:
             planner.attach_box(np.asarray(self.box_size), T_tcp_obj, qpos)
+
+    @classmethod
+    def voxels_of(cls, points_world: np.ndarray, voxel: float) -> TargetGeometry:
+        """A mesh of one ``voxel``-sized cube per point (N, 3) (world frame): the observed
+        part of an object, as exact as the cloud (a box around a mug with its handle reaches
+        into the neighbours when it is lifted). Written into a per-process temporary folder."""
+        import trimesh
+
+        p = np.asarray(points_world, dtype=np.float64)
+        if p.ndim != 2 or p.shape[1] != 3 or len(p) == 0:
+            raise ValueError(f"voxels_of needs (N>0, 3) points, got shape {p.shape}")
+        cube = trimesh.creation.box(extents=(voxel, voxel, voxel))
+        v = (cube.vertices[None] + p[:, None]).reshape(-1, 3)
+        f = (cube.faces[None] + 8 * np.arange(len(p))[:, None, None]).reshape(-1, 3)
+        path = Path(_mesh_dir()) / f"voxels-{next(_COUNTER):06d}.obj"
+        trimesh.Trimesh(v, f, process=False).export(path)
+        return cls(np.eye(4), mesh_path=str(path))
 
     @classmethod
     def box_around(cls, points_world: np.ndarray, R_world_box: np.ndarray | None = None,
@@ -709,6 +727,15 @@ def grasp_in_world(world: GraspWorld, scene: PlanningScene, planner: GraspPlanne
 
 _MESH_DIR: tempfile.TemporaryDirectory | None = None
 _MESHES: dict[tuple[str, tuple[float, float, float]], str] = {}
+_COUNTER = itertools.count()
+
+
+def _mesh_dir() -> str:
+    """This process's temporary folder of attached meshes (removed at exit)."""
+    global _MESH_DIR
+    if _MESH_DIR is None:
+        _MESH_DIR = tempfile.TemporaryDirectory(prefix="grasp-attached-")
+    return _MESH_DIR.name
 
 
 def scaled_collision_obj(model: Any, mesh_scale: np.ndarray) -> str:
@@ -718,15 +745,12 @@ def scaled_collision_obj(model: Any, mesh_scale: np.ndarray) -> str:
     held (a single convex hull would fill a mug's handle gap and touch the neighbours)."""
     import trimesh
 
-    global _MESH_DIR
     scale = tuple(round(float(s), 9) for s in np.asarray(mesh_scale).reshape(3))
     key = (str(model.path), scale)
     if key not in _MESHES:
-        if _MESH_DIR is None:
-            _MESH_DIR = tempfile.TemporaryDirectory(prefix="grasp-attached-")
         parts = [trimesh.Trimesh(m.vertices * np.asarray(scale), m.faces, process=False)
                  for m in model.collision_meshes()]
-        path = Path(_MESH_DIR.name) / f"{len(_MESHES):05d}.obj"
+        path = Path(_mesh_dir()) / f"model-{len(_MESHES):05d}.obj"
         trimesh.util.concatenate(parts).export(path)
         _MESHES[key] = str(path)
     return _MESHES[key]

@@ -220,7 +220,9 @@ class GraspOutcome:
     Identity: ``scene_id``, ``target_id`` (instance id in the original scene),
     ``category``, ``method``. Result: ``success``, ``reason`` (None on success, else one
     of :data:`FAILURE_REASONS`), ``message`` (what failed, in words), ``stage`` (the last
-    stage reached: sample, plan, approach, close, lift, hold, replay). Measured values:
+    stage reached: explore, sample, plan, approach, close, lift, hold; replay for a
+    transferred trajectory; match / twin-<stage> when recon stopped before the replay).
+    Measured values:
     ``measurement`` (:class:`GraspMeasurement` as a dict, None when nothing was
     executed), ``knocked_over`` (instance ids). Search: ``n_candidates`` (valid antipodal
     candidates), ``n_tried`` (planned before one succeeded), ``grasp_pose`` (4x4 nested

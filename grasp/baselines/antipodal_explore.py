@@ -14,7 +14,7 @@ Stages:
    oriented towards the camera that saw them (:func:`grasp.antipodal.preprocess_cloud`).
 3. **Sample, plan, execute** in the original world (:func:`grasp.executor.grasp_in_world`):
    antipodal candidates on the fused cloud, pre-grasp, straight approach, close, lift with
-   the target's observed box attached, hold; judged by :mod:`grasp.success`.
+   the target's observed voxels attached, hold; judged by :mod:`grasp.success`.
 
 Everything the robot is commanded, exploration included, is in the attempt's
 :class:`~grasp.executor.JointTrajectory`.
@@ -278,7 +278,7 @@ def observed_planning_scene(fuser: ObservationFuser, target_id: int, config: Gra
         return None
     pts, nrm, labels = preprocess_cloud(p, config.antipodal, labels=lab, viewpoints=eyes)
     labels = np.asarray(labels, dtype=np.int64)
-    geometry = TargetGeometry.box_around(pts[labels == target_id])
+    geometry = TargetGeometry.voxels_of(pts[labels == target_id], config.antipodal.voxel_size)
     return PlanningScene(pts, nrm, labels, target_id, table, geometry)
 
 

@@ -185,6 +185,13 @@ def test_box_geometry_and_config_validation():
     assert np.allclose(g.box_size, [0.1, 0.02, 0.3]) and np.allclose(g.T_world_object[:3, 3], [0.05, 0.01, 0.15])
     with pytest.raises(ValueError, match="exactly one"):
         TargetGeometry(np.eye(4))
+    import trimesh
+
+    pts = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.3, 0.2, 0.1]])
+    vox = TargetGeometry.voxels_of(pts, 0.005)
+    mesh = trimesh.load(vox.mesh_path, force="mesh", process=False)
+    assert np.array_equal(vox.T_world_object, np.eye(4)) and len(mesh.faces) == 3 * 12
+    assert np.allclose(mesh.bounds, [[-0.0025, -0.0025, -0.0025], [0.3025, 0.2025, 0.1025]])
     with pytest.raises(ValueError, match="close_target"):
         ExecutionConfig(close_target=0.5)
     with pytest.raises(ValueError, match="min_alignment"):
