@@ -12,8 +12,8 @@ with the refinement. The scene Chamfer distance is the mean of the two directed 
 nearest-neighbour distances between the objects' surfaces, not squared, in millimetres;
 a scene is unstable when any object tilts 18 deg or more within 2 s of SAPIEN simulation.
 
-``--study`` adds the choice of the matching distance (one-way / two-way / visible) and the
-exact-pose rows; ``--scenes N`` uses the first N scenes. The default run reconstructs the
+``--study`` adds the choice of the matching distance (visible / one-way / two-way), the
+exact-pose, point-to-point and all-views rows; ``--scenes N`` uses the first N scenes. The default run reconstructs the
 30 scenes twice (matching and baseline) and times the matcher: about 5 minutes on a
 shared 2-core machine.
 """
@@ -54,8 +54,9 @@ def _open_db(dataset: Path, explicit: str | None):
 # --------------------------------------------------------------------------- matching speed
 
 
-def match_timing(db, folder: Path, repeats: int) -> list[tuple[str, int, float, float, float]]:
-    """(label, models, cold seconds, warm median seconds with the cascade, without)."""
+def match_timing(db, folder: Path, repeats: int) -> list[tuple]:
+    """(label, models, cold seconds, warm median wall and CPU seconds with the cascade,
+    warm median wall seconds without)."""
     from recon.matching import MatchingConfig, ModelMatcher, clear_model_cache
     from recon.oracle import OracleConfig, oracle_detections
     from recon.reconstruct import load_scene_frames
@@ -75,15 +76,16 @@ def match_timing(db, folder: Path, repeats: int) -> list[tuple[str, int, float, 
             t0 = time.perf_counter()
             first = matcher.match(det, frame.camera_pose)
             cold = time.perf_counter() - t0
-            times = []
+            times, cpu = [], []
             for _ in range(repeats):
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 m = matcher.match(det, frame.camera_pose)
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - c0)
             assert m.model.model_id == first.model.model_id
-            out.append((cold, statistics.median(times)))
+            out.append((cold, statistics.median(times), statistics.median(cpu)))
         n = len(matcher.bank(category).models)
-        rows.append((f"{category}, {model_set} set", n, out[0][0], out[0][1], out[1][1]))
+        rows.append((f"{category}, {model_set} set", n, out[0][0], out[0][1], out[0][2], out[1][1]))
     return rows
 
 
@@ -131,6 +133,7 @@ def run_scenes(folders: list[Path], db, cfg, name: str, refined_name: str | None
     from recon.refine import refine_scene
 
     base, refined = Row(name), Row(refined_name or "")
+    print(f"[bench_recon] {name}: {len(folders)} scenes", file=sys.stderr, flush=True)
     for folder in folders:
         gt = load_ground_truth(folder)
         t0 = time.perf_counter()
@@ -161,14 +164,14 @@ def change_summary(reports: list) -> list[str]:
         f"max {1000 * max(moved, default=0):.1f} mm); shrunk: {len(shrunk)} (smallest factor {min(shrunk, default=1):.2f}); "
         f"dropped: {sum(o.dropped for o in objs)}",
         f"- tilt corrected to upright: mean {statistics.fmean(tilts):.1f} deg, max {max(tilts):.1f} deg; "
-        f"refinement time {statistics.fmean(r.seconds for r in reports):.2f} s per scene (incl. the 2 s SAPIEN check)",
+        f"refinement time {statistics.fmean(r.seconds for r in reports):.2f} s per scene (including its SAPIEN check, "
+        "2 s of simulated time)",
     ]
 
 
 def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats: int) -> str:
     import torch
 
-    from recon.matching import MatchingConfig
     from recon.oracle import OracleConfig
     from recon.reconstruct import ReconConfig, scene_folders
 
@@ -179,7 +182,7 @@ def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats:
     load_before = os.getloadavg()
     t_all = time.perf_counter()
     timing = match_timing(db, folders[0], repeats)
-    cfg = ReconConfig()  # oracle, top-down, noisy depth, open set, 5 deg / 1 cm / 5 %
+    cfg = ReconConfig()  # oracle, top-down, noisy depth, open set, 5 deg / 1 cm / 5 %, visible distance
     reports: list = []
     rows = run_scenes(folders, db, cfg, "thesis pipeline: CAD matching (3-DoF) + table support",
                       "+ physical refinement (this work)", reports)
@@ -187,15 +190,18 @@ def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats:
                        "plane-based baseline + physical refinement")
     study_rows: list[Row] = []
     if study:
-        for dist in ("two-way", "visible"):
+        for dist in ("one-way", "two-way"):
             c = dataclasses.replace(cfg, matching=dataclasses.replace(cfg.matching, distance=dist))
             study_rows += run_scenes(folders, db, c, f"{dist}, no refinement", f"{dist}, refined")
         study_rows += run_scenes(folders, db, dataclasses.replace(cfg, oracle=OracleConfig(noise=None)),
                                  "exact poses (open set), no refinement", "exact poses (open set), refined")
         study_rows += run_scenes(folders, db, dataclasses.replace(cfg, oracle=OracleConfig(noise=None), model_set="closed"),
                                  "exact poses, closed set, no refinement", None)
-        study_rows += run_scenes(folders, db, dataclasses.replace(cfg, matching=MatchingConfig(point_to_plane=False)),
-                                 "one-way point-to-point, no refinement", None)
+        study_rows += run_scenes(folders, db, dataclasses.replace(cfg, matching=dataclasses.replace(
+            cfg.matching, point_to_plane=False)), "visible, point-to-point, no refinement", None)
+        study_rows += run_scenes(folders, db, dataclasses.replace(cfg, views="all"),
+                                 "all views fused (independent noise per view), no refinement",
+                                 "all views fused, refined")
     total = time.perf_counter() - t_all
     load_after = os.getloadavg()
     n = len(folders)
@@ -207,7 +213,7 @@ def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats:
         "",
         f"Machine: {cpu_model()}, {os.cpu_count()} cores, shared with other jobs (load average "
         f"{load_before[0]:.1f} before, {load_after[0]:.1f} after); Python {platform.python_version()}, "
-        f"torch {torch.__version__} ({torch.get_num_threads()} threads). Whole run: {total / 60:.1f} min.",
+        f"torch {torch.__version__} (matching on {ReconConfig().matching.threads} thread). Whole run: {total / 60:.1f} min.",
         "",
         f"Data: the first {n} test scenes of `{dataset}` (their models are test-split models), top-down view, "
         "SimKinect depth. Detections: oracle poses from the frame labels with noise 5 deg RMS rotation, 1 cm RMS "
@@ -230,14 +236,18 @@ def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats:
         "noise instead, so only the comparison between rows is like for like.",
         "",
         "Matching speed: one detection (a mug or bowl of the first scene) against every model of its class "
-        "(torch, this CPU); cold = first call, including loading the models' surface samples:",
+        "(torch, one thread, this CPU; median of the warm calls); cold = first call, including loading the "
+        "models' surface samples:",
         "",
-        "| detection vs models | models | cold (s) | warm, coarse-to-fine (s) | warm, all at full density (s) |",
-        "|---|---:|---:|---:|---:|",
-        *[f"| {label} | {m} | {c:.2f} | {w:.3f} | {f:.3f} |" for label, m, c, w, f in timing],
+        "| detection vs models | models | cold (s) | coarse-to-fine, wall (s) | coarse-to-fine, CPU (s) | "
+        "all at full density, wall (s) |",
+        "|---|---:|---:|---:|---:|---:|",
+        *[f"| {label} | {m} | {c:.2f} | {w:.3f} | {u:.3f} | {f:.3f} |" for label, m, c, w, u, f in timing],
         "",
         "Coarse-to-fine: every model is scored with 256 observed points against 512 of its samples, the 16 best "
-        "again with 512 against 2048. Target: <= 1 s for one object against the 210 mugs.",
+        "again with 512 against 2048 (the 'full density' column scores every model that way). Target: <= 1 s "
+        "for one object against the 210 mugs. Wall time on this shared machine includes waiting for the CPU; "
+        "CPU time is the steadier figure.",
         "",
     ]
     if study_rows:
@@ -246,8 +256,8 @@ def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats:
             "",
             header,
             "|---|---:|---:|---:|---:|---:|---:|",
-            dataclasses.replace(rows[0], name="one-way (default), no refinement").line(n),
-            dataclasses.replace(rows[1], name="one-way (default), refined").line(n),
+            dataclasses.replace(rows[0], name="visible (default), no refinement").line(n),
+            dataclasses.replace(rows[1], name="visible (default), refined").line(n),
             *[r.line(n) for r in study_rows],
             "",
         ]

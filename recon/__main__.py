@@ -119,7 +119,8 @@ def find_database(frames: Path, explicit: str | None):
 
 
 def summarise(records: list[dict]) -> dict:
-    """Aggregate figures over scenes with metrics."""
+    """Aggregate figures over scenes with metrics (an empty twin has no Chamfer distance:
+    it is counted in ``empty_twins``, not averaged)."""
     scored = [r for r in records if r.get("scene_chamfer_mm") is not None]
     cds = [r["scene_chamfer_mm"] for r in scored]
     sim = [r for r in scored if r.get("unstable") is not None]
@@ -129,6 +130,8 @@ def summarise(records: list[dict]) -> dict:
         "scene_chamfer_mm_median": statistics.median(cds) if cds else None,
         "unstable_scenes": sum(bool(r["unstable"]) for r in sim) if sim else None,
         "simulated_scenes": len(sim),
+        "empty_twins": sum(r.get("objects") == 0 for r in records),
+        "failed_scenes": sum("error" in r for r in records),
         "chamfer": "mean of the two directed mean nearest-neighbour distances, not squared, millimetres",
     }
 
@@ -174,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         if gt is not None:
             m = evaluate_twin(gt, spec, db, simulate=not args.no_simulate)
             stab = None if m.stability is None else m.stability.to_json()
-            rec.update({"objects_original": len(gt.objects), "scene_chamfer_mm": m.scene.mm,
+            rec.update({"objects_original": len(gt.objects), "scene_chamfer_mm": m.scene.to_json()["chamfer_mm"],
                         "per_object": m.objects, "unstable": None if stab is None else stab["unstable"],
                         "stability": stab})
         line = f"{spec.scene_id}: {len(spec.objects)} objects"

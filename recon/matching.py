@@ -10,16 +10,25 @@ Distances (metres, nearest-neighbour Euclidean, not squared, each term truncated
 ``truncation_m`` so that a few stray depth pixels cannot dominate):
 
 ``one-way``
-    mean over observed points of the distance to the nearest model sample: blind to the
+    mean over observed points of the distance to the nearest model sample (with
+    ``point_to_plane``, to that sample's tangent plane: the model samples are a few
+    millimetres apart, and the point-to-point distance to them has a floor of about half
+    that spacing, larger than the shape differences between similar models): blind to the
     model's unseen back and bottom, which a single view cannot confirm.
 ``two-way``
     the mean of ``one-way`` and of its converse (model samples to the nearest observed
     point), the symmetric Chamfer distance; penalises model parts that were not seen.
-``visible``
+``visible`` (the default)
     the mean of ``one-way`` and of the converse restricted to model samples whose normal
-    faces the camera (back-face culling, no self-occlusion test): a middle ground.
+    faces the camera (back-face culling, no self-occlusion test): a middle ground. On the
+    30 benchmark scenes it gave the twins closest to the originals (scene Chamfer distance
+    0.07 mm below ``one-way``, about 3 standard errors, better in 20 of 30 scenes;
+    ``two-way`` was no better than ``one-way``; ``benchmarks/results/recon.md``).
 
-All models of a class are scored at once in torch, in chunks of ``chunk_models``.
+All models of a class are scored at once in torch, in chunks of ``chunk_models``, coarse
+to fine (:class:`MatchingConfig`). The twin object keeps the detection's pose; its
+``PlacedObject.extents_scale`` carries the per-axis rescaling (``scale`` its geometric
+mean), so that its box equals the detected box.
 """
 
 from __future__ import annotations
@@ -63,22 +72,25 @@ class MatchingConfig:
     cost ten times as much). ``min_points``: fewer observed points than this and the
     detection is rejected; ``top_k`` best candidates are kept in the provenance;
     ``point_to_plane`` measures the observed-to-model term to the nearest sample's tangent
-    plane; ``threads`` torch threads while scoring (None: torch's setting).
+    plane; ``threads`` torch threads while scoring (None: torch's setting; the kernels take
+    milliseconds, and on the shared 2-core benchmark machine one thread was 2-3x cheaper
+    in CPU time than two); ``chunk_models`` models per batched matmul (2: the distance
+    blocks stay in cache).
     """
 
-    distance: Distance = "one-way"
+    distance: Distance = "visible"
     model_points: int = 2048
     observed_points: int = 512
     shortlist: int = 16
     coarse_model_points: int = 512
     coarse_observed_points: int = 256
     truncation_m: float = 0.02
-    chunk_models: int = 8
+    chunk_models: int = 2
     min_points: int = 20
     top_k: int = 5
     point_to_plane: bool = True
     seed: int = 0
-    threads: int | None = None
+    threads: int | None = 1
 
     def __post_init__(self) -> None:
         if self.distance not in ("one-way", "two-way", "visible"):

@@ -283,7 +283,12 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
                 exclude |= d.mask
         if cfg.detector == "oracle":
             exclude |= f.mask > 0
-        points_world.append(background_points(f, cfg.depth, exclude))
+        bg = background_points(f, cfg.depth, exclude)
+        if len(bg) < 1000:  # masks covering (nearly) everything: let RANSAC sort the points out
+            log.warning("%s/%s: only %d points outside the detections; fitting the table to all points",
+                        scene_id, f.frame_id, len(bg))
+            bg = background_points(f, cfg.depth)
+        points_world.append(bg)
         per_view.append((dets, f.camera_pose))
     timings["detect"] = time.perf_counter() - t
 
@@ -304,6 +309,7 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
     matches: list[Match] = []
     placed = []
     records = []
+    extra: dict[str, Any] = {}
     if cfg.method == "ffb6d":
         matcher = ModelMatcher(db, cfg.model_set, cfg.matching)
         for det, iid in zip(detections, ids, strict=True):
@@ -324,7 +330,7 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
         placed = res.placed
         records = [{"instance_id": c.placed.instance_id, "model_id": c.model.model_id, "scale": c.scale,
                     "cost": c.cost, "coarse_cost": c.coarse_cost} for c in res.chosen]
-        timings["planes_conflict_steps"] = float(res.conflict_steps)
+        extra["planes"] = {"conflict_steps": res.conflict_steps, "penetration_mm": 1000.0 * res.penetration_m}
     timings["match"] = time.perf_counter() - t
 
     table = dataclasses.replace(cfg.table, top_z=plane.top_z)
@@ -333,7 +339,7 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
         "generator": "recon.reconstruct_scene", "method": cfg.method, "detector": cfg.detector,
         "model_set": cfg.model_set, "depth": cfg.depth, "distance": cfg.matching.distance,
         "views": [f.frame_id for f in frames], "pose_noise": None if noise is None else dataclasses.asdict(noise),
-        "table_plane": plane.to_json(), "objects": records, "skipped": skipped,
+        "table_plane": plane.to_json(), "objects": records, "skipped": skipped, **extra,
     }
     unrefined = SceneSpec(scene_id=scene_id, table=table, objects=placed, seed=None, object_db=db.id,
                           provenance=provenance)

@@ -213,8 +213,8 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
     # A pair counts as overlapping when its hulls are closer than half the clearance the
     # pushes leave, so that a pair just separated is not pushed again for rounding.
     margin = 0.5 * cfg.clearance_m
+    report.initial_penetrations = _records(bodies, _penetrations(bodies, 0.0), 0.0)
     pens = _penetrations(bodies, margin)
-    report.initial_penetrations = _records(bodies, pens, margin)
     dropped: set[int] = set()
     while pens:
         for _ in range(cfg.max_iterations):

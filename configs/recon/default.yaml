@@ -10,7 +10,7 @@ refine: true
 min_score: 0.0
 table: {size: [1.2, 1.0], thickness: 0.05}
 matching:
-  distance: one-way      # one-way | two-way | visible (benchmarks/results/recon.md compares them)
+  distance: visible      # one-way | two-way | visible (benchmarks/results/recon.md compares them)
   model_points: 2048
   observed_points: 512
   shortlist: 16
@@ -18,6 +18,8 @@ matching:
   coarse_observed_points: 256
   truncation_m: 0.02
   point_to_plane: true
+  chunk_models: 2
+  threads: 1
 support:
   distance_threshold_m: 0.004
   iterations: 1000

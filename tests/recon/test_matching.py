@@ -83,8 +83,8 @@ def synthetic_detection(model, R, t, stretch, n_points=800, seed=0):
 
 
 @pytest.mark.parametrize("category", ["bottle", "bowl", "can", "mug"])
-@pytest.mark.parametrize("shortlist", [0, 2])
-def test_the_observed_model_wins_and_gets_its_3dof_rescaling(small_db, category, shortlist):
+@pytest.mark.parametrize("shortlist,distance", [(0, "one-way"), (2, "one-way"), (2, "two-way"), (2, "visible")])
+def test_the_observed_model_wins_and_gets_its_3dof_rescaling(small_db, category, shortlist, distance):
     models = small_db.models(category)
     target = models[1]
     R = rot_x(math.radians(-120)) @ rot_y(0.7)
@@ -93,10 +93,13 @@ def test_the_observed_model_wins_and_gets_its_3dof_rescaling(small_db, category,
     det = synthetic_detection(target, R, t, stretch)
     T_world = np.eye(4)
     T_world[:3, 3] = [0.0, 0.0, 1.0]
-    matcher = ModelMatcher(small_db, "closed", MatchingConfig(shortlist=shortlist, seed=3))
+    matcher = ModelMatcher(small_db, "closed", MatchingConfig(shortlist=shortlist, seed=3, distance=distance))
     m = matcher.match(det, T_world)
     assert m.model.model_id == target.model_id
-    assert m.distance_m < 1e-3
+    # One-way point-to-plane is exact for the true model; the model-to-observation term of
+    # "visible" is point-to-point to 512 observed points (a millimetre-level floor), and
+    # "two-way" also counts the unseen back of the model (up to the truncation).
+    assert m.distance_m < {"one-way": 1e-3, "visible": 4e-3, "two-way": 1e-2}[distance]
     np.testing.assert_allclose(m.placed.mesh_scale, stretch, rtol=1e-6)
     assert math.prod(m.placed.extents_scale) == pytest.approx(1.0)
     np.testing.assert_allclose(m.placed.pose[:3, :3], R, atol=1e-9)
@@ -104,7 +107,7 @@ def test_the_observed_model_wins_and_gets_its_3dof_rescaling(small_db, category,
     assert m.candidates[0] == (target.model_id, m.distance_m)
     prov = m.provenance()
     assert prov["model_id"] == target.model_id and prov["detection"]["instance_id"] == 3
-    assert prov["distance"] == "one-way" and prov["detection"]["n_points"] == len(det.points)
+    assert prov["distance"] == distance and prov["detection"]["n_points"] == len(det.points)
 
 
 def test_open_set_uses_train_models_only(small_db):

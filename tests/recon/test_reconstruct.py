@@ -193,3 +193,32 @@ def test_database_is_found_from_dataset_json_and_never_built(small_db, tmp_path)
     assert not (tmp_path / "no-db").exists()
     with pytest.raises(FileNotFoundError, match="--db"):
         find_database(tmp_path, None)
+
+
+def test_command_line_runs_a_real_predictor_bundle(recon_scene_dir, small_db, tmp_path):
+    """Plumbing of --checkpoint: an exported bundle of an untrained tiny FFB6D-8OBB. Its
+    detections are arbitrary; whatever they are, the twin must be a valid SceneSpec."""
+    import torch
+
+    from data.sampling import InputConfig
+    from data.scene_spec import SceneSpec
+    from posenet.export import make_bundle, save_bundle
+    from posenet.network import FFB6D, FFB6DConfig
+    from posenet.voting import VotingConfig
+    from recon.__main__ import main
+
+    torch.manual_seed(0)
+    net_cfg = FFB6DConfig.tiny(image_width=64, image_height=48, n_points=1024)
+    bundle = make_bundle(net_cfg, FFB6D(net_cfg).state_dict(), InputConfig(image_size=(64, 48), n_points=1024),
+                         VotingConfig(), ["BG", "bottle", "bowl", "camera", "can", "laptop", "mug"])
+    ckpt = save_bundle(bundle, tmp_path / "model.pt")
+    out = tmp_path / "out"
+    rc = main(["--frames", str(recon_scene_dir), "--checkpoint", str(ckpt), "--db", str(small_db.root),
+               "--out", str(out), "--no-png", "--no-simulate"])
+    assert rc == 0
+    twin = SceneSpec.load(out / f"{recon_scene_dir.name}.json")
+    assert twin.provenance["detector"] == "predictor"
+    summary = json.loads((out / "summary.json").read_text())["scenes"][0]
+    assert summary["scene_chamfer_mm"] is None or summary["scene_chamfer_mm"] >= 0
+    for skip in summary["skipped"]:
+        assert skip["reason"]
