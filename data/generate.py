@@ -65,10 +65,17 @@ def parse_shard(text: str) -> tuple[int, int]:
 
 
 def open_object_db(cfg: DatasetConfig, progress: bool = True):
-    """The configured object database, built on first use."""
-    from data.objects.database import THESIS_COUNTS, ObjectDatabase
+    """The configured object database, built on first use.
+
+    An explicit ``objects.root`` that already holds a database is opened as it is, never
+    rebuilt (it may be a ShapeNet import or a database of other counts); only the default
+    procedural location is built or completed to match the config's seed and counts.
+    """
+    from data.objects.database import THESIS_COUNTS, ObjectDatabase, scale_counts
 
     oc = cfg.objects
+    if oc.root and (Path(oc.root) / "index.json").exists():
+        return ObjectDatabase.open(oc.root)
     if oc.shapenet:
         root = Path(oc.root) if oc.root else default_object_db(cfg.seed).with_name(f"shapenet-seed{cfg.seed}")
         if (root / "index.json").exists():
@@ -76,11 +83,8 @@ def open_object_db(cfg: DatasetConfig, progress: bool = True):
         from data.objects.shapenet import import_shapenet
 
         return import_shapenet(oc.shapenet, root, seed=cfg.seed)
-    counts = {c: (max(1, round(tr * oc.counts_scale)), max(1, round(te * oc.counts_scale)))
-              for c, (tr, te) in THESIS_COUNTS.items()}
-    root = Path(oc.root) if oc.root else default_object_db(cfg.seed)
-    if oc.counts_scale != 1.0 and not oc.root:
-        root = root.with_name(f"{root.name}-x{oc.counts_scale:g}")
+    counts = THESIS_COUNTS if oc.counts_scale == 1.0 else scale_counts(THESIS_COUNTS, oc.counts_scale)
+    root = Path(oc.root) if oc.root else default_object_db(cfg.seed, oc.counts_scale)
     return ObjectDatabase.ensure(root, seed=cfg.seed, counts=counts, progress=progress)
 
 

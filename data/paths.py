@@ -18,6 +18,9 @@ def cache_dir() -> Path:
     return root
 
 
-def default_object_db(seed: int = 0) -> Path:
-    """Folder of the procedural object database built from ``seed``."""
-    return cache_dir() / "objects" / f"procedural-seed{seed}"
+def default_object_db(seed: int = 0, counts_scale: float = 1.0) -> Path:
+    """Folder of the procedural object database built from ``seed`` with ``counts_scale``
+    times the thesis's model counts (a scaled database gets its own folder, so building
+    the demo's never replaces the full one)."""
+    suffix = "" if counts_scale == 1.0 else f"-x{counts_scale:g}"
+    return cache_dir() / "objects" / f"procedural-seed{seed}{suffix}"

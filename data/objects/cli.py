@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         db = import_shapenet(args.shapenet, out, seed=args.seed, progress=progress, workers=args.workers,
                              skip_failures=True)
     else:
-        out = args.out or default_object_db(args.seed)
+        out = args.out or default_object_db(args.seed, args.counts_scale)
         counts = THESIS_COUNTS if args.counts_scale == 1.0 else scale_counts(THESIS_COUNTS, args.counts_scale)
         db = ObjectDatabase.ensure(out, seed=args.seed, counts=counts, progress=progress, workers=args.workers)
     if args.summary:
