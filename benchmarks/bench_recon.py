@@ -14,8 +14,8 @@ a scene is unstable when any object tilts 18 deg or more within 2 s of SAPIEN si
 
 ``--study`` adds the choice of the matching distance (visible / one-way / two-way), the
 exact-pose, point-to-point and all-views rows; ``--scenes N`` uses the first N scenes. The default run reconstructs the
-30 scenes twice (matching and baseline) and times the matcher: about 5 minutes on a
-shared 2-core machine.
+30 scenes twice (matching and baseline) and times the matcher: about 4 minutes on a
+shared 2-core machine (``--study``: about 11).
 """
 
 from __future__ import annotations
@@ -150,6 +150,20 @@ def run_scenes(folders: list[Path], db, cfg, name: str, refined_name: str | None
     return [base, refined] if refined_name else [base]
 
 
+def warm_up(db, cfg) -> float:
+    """Load what every scene shares once (the models' stacked surface samples for matching,
+    the baseline's model planes), so that the per-scene seconds are those of a warm process."""
+    from recon.baselines.planes import model_planes
+    from recon.matching import ModelMatcher
+
+    t0 = time.perf_counter()
+    matcher = ModelMatcher(db, cfg.model_set, cfg.matching)
+    for category in ("bottle", "bowl", "can", "mug"):
+        for m in matcher.bank(category).models:
+            model_planes(m, cfg.planes)
+    return time.perf_counter() - t0
+
+
 def change_summary(reports: list) -> list[str]:
     objs = [o for r in reports for o in r.objects]
     moved = [o.in_plane_m for o in objs if o.in_plane_m > 1e-6]
@@ -183,6 +197,7 @@ def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats:
     t_all = time.perf_counter()
     timing = match_timing(db, folders[0], repeats)
     cfg = ReconConfig()  # oracle, top-down, noisy depth, open set, 5 deg / 1 cm / 5 %, visible distance
+    t_warm = warm_up(db, cfg)
     reports: list = []
     rows = run_scenes(folders, db, cfg, "thesis pipeline: CAD matching (3-DoF) + table support",
                       "+ physical refinement (this work)", reports)
@@ -221,7 +236,8 @@ def run(dataset: Path, db_path: str | None, n_scenes: int, study: bool, repeats:
         f"({', '.join(f'{v} {k}s' for k, v in counts.items())}). CD: mean of the two directed mean "
         "nearest-neighbour distances between the surfaces of all objects (about 4 samples per cm^2), not squared, "
         "mm. Unstable: some object tilts >= 18 deg within 2 s of SAPIEN simulation (thesis 3.3.1); drift is "
-        "reported beside it.",
+        "reported beside it. Seconds per scene: the reconstruction alone (not the evaluation), in a warm "
+        f"process (loading the models' samples and the baseline's model planes once took {t_warm:.0f} s).",
         "",
         header,
         "|---|---:|---:|---:|---:|---:|---:|",
