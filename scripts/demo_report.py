@@ -1,8 +1,10 @@
 """The demo's report: ``<out>/REPORT.md`` with the tables of every stage and pictures.
 
 Pictures (under ``<out>/report/``): a test frame with predicted (red) and ground-truth
-(green) boxes beside its noisy depth, and the reconstruction's original-vs-twin renders
-(written by ``python -m recon``).
+(green) boxes beside its noisy depth, the reconstruction's original-vs-twin renders
+(written by ``python -m recon``) and the grasp attempts: each recorded joint trajectory
+replayed in the original scene, seen by the shoulder camera before, at closing and after
+the hold.
 """
 
 from __future__ import annotations
@@ -48,6 +50,37 @@ def frame_picture(bundle: Path, dataset: Path, dest: Path) -> Path | None:
     return dest
 
 
+def grasp_pictures(out: Path, dest_dir: Path, limit: int = 8) -> list[tuple[Path, str]]:
+    """Pictures of up to ``limit`` grasp attempts of ``<out>/grasp`` that left a trajectory
+    (the benchmark's ``--save-trajectories``); existing pictures are reused."""
+    from data.scene_spec import SceneSpec
+    from grasp.benchmark import DatabaseResolver, find_scenes, read_attempts
+    from grasp.executor import JointTrajectory
+    from grasp.pictures import outcome_picture
+
+    grasp_dir = out / "grasp"
+    attempts = read_attempts(grasp_dir / "attempts.jsonl") if (grasp_dir / "attempts.jsonl").is_file() else []
+    specs = {SceneSpec.load(p).scene_id: p for p in find_scenes(out / "grasp_scenes")} \
+        if (out / "grasp_scenes").is_dir() else {}
+    resolve = DatabaseResolver()
+    made = []
+    for row in attempts:
+        o = row["outcome"]
+        traj = grasp_dir / "trajectories" / f"{o['scene_id']}_{o['target_id']}.json"
+        if not traj.is_file() or o["scene_id"] not in specs:
+            continue
+        verdict = "success" if o["success"] else f"failed: {o['reason']}"
+        caption = f"{o['scene_id']} object {o['target_id']} ({o['category']}): {verdict}"
+        dest = dest_dir / f"grasp_{o['scene_id']}_{o['target_id']}.png"
+        if not dest.is_file():
+            spec = SceneSpec.load(specs[o["scene_id"]])
+            outcome_picture(spec, resolve(spec), JointTrajectory.load(traj), dest, caption)
+        made.append((dest, caption))
+        if len(made) == limit:
+            break
+    return made
+
+
 def write_report(out: Path, bundle: Path, dataset: Path, times: dict[str, float]) -> Path:
     """Assemble ``<out>/REPORT.md``; missing pieces are reported as missing, not hidden."""
     pics = out / "report"
@@ -76,6 +109,14 @@ def write_report(out: Path, bundle: Path, dataset: Path, times: dict[str, float]
     md += ["## Grasps with the reconstructed twin and trajectory transfer", ""]
     gs = out / "grasp" / "summary.md"
     md += [gs.read_text(), ""] if gs.exists() else ["(missing)", ""]
+    try:
+        shots = grasp_pictures(out, pics)
+        if shots:
+            md += ["Each attempt's joint trajectory (planned in the twin) replayed in the original scene, "
+                   "shoulder camera: before, at closing, after the hold.", ""]
+        md += [f"![{caption}]({_rel(p, out)})\n" for p, caption in shots]
+    except Exception as e:  # the report must still be written
+        md += [f"(grasp pictures failed: {e})", ""]
     path = out / "REPORT.md"
     path.write_text("\n".join(md))
     return path
