@@ -9,7 +9,8 @@ scenes sampled from a small procedural database built under the cache) and write
 ``python -m benchmarks.bench_grasp --success oracle`` runs (or resumes) the full benchmark of
 a method with :func:`grasp.benchmark.run_benchmark` (``--scenes``, ``--limit``, ``--cost``,
 ``--noisy``; attempts kept under ``cache/grasp_runs/``) and writes its summary, with the
-remaining failures listed, to ``benchmarks/results/grasp_<method>[_<cost>][_noisy].md``.
+remaining failures listed, to ``benchmarks/results/grasp_[<config>_]<method>[_<cost>][_noisy].md``
+(``<config>`` the config file's stem unless it is ``default``).
 """
 
 from __future__ import annotations
@@ -164,7 +165,9 @@ def success_section(args: argparse.Namespace) -> tuple[str, str]:
     method = args.success
     config = load_config(args.config).with_overrides(cost=args.cost, noisy=True if args.noisy else None)
     scenes = args.scenes or str(BENCH_SCENES)
-    tag = method + (f"_{args.cost}" if args.cost else "") + ("_noisy" if args.noisy else "")
+    stem = Path(args.config).stem
+    tag = (("" if stem == "default" else f"{stem}_") + method + (f"_{args.cost}" if args.cost else "")
+           + ("_noisy" if args.noisy else "") + (f"_{Path(args.twins).name}" if args.twins else ""))
     out = Path(args.out) if args.out else cache_dir() / "grasp_runs" / f"{tag}_{config.digest()}"
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
