@@ -117,6 +117,16 @@ def main(argv: list[str] | None = None) -> int:
     st = stage_times(args.views)
     fps1, n1 = end_to_end(args.views, 1)
     fps2, n2 = end_to_end(args.views, 2)
+    # A run pays once per process for start-up (imports, renderer warm-up ~10 s) and per scene
+    # for its set-up; a long generation pays only the per-frame cost. The marginal rate
+    # between a run and one with 3x the views per scene is that steady-state rate.
+    long_views = 3 * args.views
+    t1 = n1 / fps1
+    fps1_long, n1_long = end_to_end(long_views, 1)
+    fps2_long, n2_long = end_to_end(long_views, 2)
+    t1_long = n1_long / fps1_long
+    marginal1 = (n1_long - n1) / max(t1_long - t1, 1e-9)
+    marginal2 = (n2_long - n2) / max(n2_long / fps2_long - n2 / fps2, 1e-9)
     load1 = os.getloadavg()[0]
     total = sum(st.values())
     lines = [
@@ -131,14 +141,18 @@ def main(argv: list[str] | None = None) -> int:
         *[f"| {k} | {v:.1f} |" for k, v in st.items()],
         f"| **sum** | **{total:.1f}** ({1000 / total:.1f} frames/s) |",
         "",
-        "| `python -m data generate`, end to end | frames | frames/s |",
-        "|---|---:|---:|",
-        f"| 1 process | {n1} | {fps1:.2f} |",
-        f"| 2 processes (`--shard 0/2`, `--shard 1/2`) | {n2} | {fps2:.2f} |",
+        "| `python -m data generate`, end to end (2 scenes per process) | frames | frames/s "
+        "| frames | frames/s | steady state, frames/s |",
+        "|---|---:|---:|---:|---:|---:|",
+        f"| 1 process | {n1} | {fps1:.2f} | {n1_long} | {fps1_long:.2f} | {marginal1:.2f} |",
+        f"| 2 processes (`--shard 0/2`, `--shard 1/2`) | {n2} | {fps2:.2f} | {n2_long} | {fps2_long:.2f} "
+        f"| {marginal2:.2f} |",
         "",
+        f"Runs of {args.views} and {long_views} views per scene; the steady state is the marginal rate "
+        "between them (start-up and per-scene set-up excluded), what a long generation runs at. "
         "Target (issue 2): at least 8 frames/s end to end on this 2-core machine. The thesis gives no "
-        "generation rate. The full thesis dataset (80 x 1201 + 30 x 121 frames) at the 2-process rate takes "
-        f"{(80 * 1201 + 30 * 121) / max(fps2, 1e-9) / 3600:.1f} h here; shard it over a cluster "
+        "generation rate. The full thesis dataset (80 x 1201 + 30 x 121 frames) at the 2-process steady "
+        f"rate takes {(80 * 1201 + 30 * 121) / max(marginal2, 1e-9) / 3600:.1f} h here; shard it over a cluster "
         "(`scripts/slurm/generate.sbatch`).",
     ]
     text = "\n".join(lines) + "\n"
