@@ -39,12 +39,35 @@ QUICK = [
 ]
 LONG = [
     ("posenet_tiny_result", "benchmarks.train_tiny", []),
-    ("recon", "benchmarks.bench_recon", []),
+    ("views", "benchmarks.bench_views", []),
+    ("recon", "benchmarks.bench_recon", ["--study"]),
     ("grasp", "benchmarks.bench_grasp", []),
+    ("grasp_oracle_contact_patch", "benchmarks.bench_grasp", ["--success", "oracle", "--cost", "contact_patch"]),
+    ("grasp_antipodal_contact_patch", "benchmarks.bench_grasp",
+     ["--success", "antipodal", "--cost", "contact_patch", "--limit", "20"]),
+    ("grasp_antipodal_contact_patch_noisy", "benchmarks.bench_grasp",
+     ["--success", "antipodal", "--cost", "contact_patch", "--limit", "20", "--noisy"]),
+    ("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
+     ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
+    ("twin_grasp", "benchmarks.bench_twin_grasp", []),
 ]
 
-ORDER = ["summary", "objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_tiny_result",
-         "recon", "recon_grasp", "grasp", "planner"]
+ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_tiny_result", "views",
+         "recon", "twin_grasp", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
+         "grasp_antipodal_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_antipodal_between_fingers",
+         "grasp", "planner"]
+
+# Where each figure of the thesis that the issues ask for stands in this file (section titles).
+THESIS_INDEX = [
+    ("Table 3.2 (pose mAP on the SAPIEN dataset, predicted and GT segmentation, both IoU modes)",
+     "FFB6D-8OBB tiny: trained <= 30 min on a CPU"),
+    ("Figure 3.11 (top-down view vs all views)", "Top-down view vs all views"),
+    ("3.3.6 twin grasp success (46.36 %), 3.2.2 plane-based twin (65.01 %)", "Grasping through reconstructed twins"),
+    ("3.3.6 reconstruction: scene Chamfer, 4 of 30 unstable", "Scene reconstruction"),
+    ("Table 2.2 (simple antipodal baseline 71.25 %, CGN 74.81 % / 62.60 %)", "Grasp benchmark: antipodal"),
+    ("2.2.4 SimKinect (CUDA 16 ms per image, sequential ~2 s)", "SimKinect"),
+    ("3.3.4 NOCS 3D IoU bug", "3D IoU"),
+]
 
 
 def machine() -> str:
@@ -69,6 +92,13 @@ def assemble() -> Path:
         "names its command and the machine it ran on, and how our setup differs from the thesis",
         "where a thesis figure stands beside ours. Assembled by `python -m benchmarks.run_all`",
         f"({time.strftime('%Y-%m-%d')}, assembled on: {machine()}).",
+        "",
+        "No GPU was lent to the sessions that produced these figures: every number is from the",
+        "2-core CPU machine each section names (GPU targets are left unmeasured, not estimated).",
+        "",
+        "| thesis figure | section |",
+        "|---|---|",
+        *[f"| {fig} | {sec} |" for fig, sec in THESIS_INDEX],
         "",
     ]
     body = []

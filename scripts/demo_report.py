@@ -73,8 +73,11 @@ def grasp_pictures(out: Path, dest_dir: Path, limit: int = 8) -> list[tuple[Path
         caption = f"{o['scene_id']} object {o['target_id']} ({o['category']}): {verdict}"
         dest = dest_dir / f"grasp_{o['scene_id']}_{o['target_id']}.png"
         if not dest.is_file():
+            commands = JointTrajectory.load(traj)
+            if len(commands) == 0:  # nothing was executed (e.g. no twin of the target): nothing to show
+                continue
             spec = SceneSpec.load(specs[o["scene_id"]])
-            outcome_picture(spec, resolve(spec), JointTrajectory.load(traj), dest, caption)
+            outcome_picture(spec, resolve(spec), commands, dest, caption)
         made.append((dest, caption))
         if len(made) == limit:
             break

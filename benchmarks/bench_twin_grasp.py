@@ -1,0 +1,169 @@
+"""Grasping through reconstructed twins (thesis 3.3.6 and 3.2.2), with trajectory transfer.
+
+    python -m benchmarks.bench_twin_grasp [--scenes 10] [--bundle outputs/posenet/tiny/model.pt]
+
+For the first ``--scenes`` test scenes of ``cache/datasets/bench`` (top-down view unless named, SimKinect
+depth, open set: only train-split models in the matching database), each twin variant is
+
+1. reconstructed with ``python -m recon`` (the command is printed), then
+2. grasped object by object with ``grasp.benchmark.run_benchmark(method="recon")``: plan and
+   execute in the twin; when that succeeds, replay the same joint trajectory in the original
+   scene and judge it there (success as thesis 2.2.3).
+
+Variants:
+
+* ``ffb6d``: the exported FFB6D-8OBB bundle (default: the tiny model of
+  ``benchmarks.train_tiny``), CAD matching with 3-DoF rescaling and table support, as the
+  thesis (its 46.36 %);
+* ``ffb6d+refine``: the same with the physical refinement (thesis 4.2's proposal, this work);
+* ``ffb6d-all+refine``: detections of all 11 test views fused (thesis 4.1's multi-view
+  direction), then refined;
+* ``planes``: the plane-based baseline of 3.2.1 on ground-truth segmentation (its pose is its
+  own; thesis 65.01 % on its 50 scenes).
+
+Attempts are kept under ``cache/twin_grasp/<variant>/`` (a rerun resumes); writes
+``benchmarks/results/twin_grasp.md``.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import shlex  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from data.atomic import write_text_atomic  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+RESULT = REPO / "benchmarks" / "results" / "twin_grasp.md"
+TEST_SCENES = REPO / "cache" / "datasets" / "bench" / "test"
+DEFAULT_BUNDLE = REPO / "outputs" / "posenet" / "tiny" / "model.pt"
+VARIANTS = {
+    "ffb6d": ("FFB6D-8OBB twin (thesis pipeline: matching + table support)", ["--no-refine"], True),
+    "ffb6d+refine": ("FFB6D-8OBB twin + physical refinement (this work)", [], True),
+    "ffb6d-all+refine": ("FFB6D-8OBB, all 11 views fused, + refinement", ["--views", "all"], True),
+    "planes": ("plane-based baseline twin (3.2.1, GT segmentation)", ["--oracle", "--method", "planes", "--no-refine"],
+               False),
+}
+THESIS = {"ffb6d": "46.36 % (30 test scenes)", "ffb6d+refine": "-", "ffb6d-all+refine": "-",
+          "planes": "65.01 % (50 scenes)"}
+
+
+def reconstruct(variant: str, frames: Path, bundle: Path, out: Path) -> tuple[dict, float]:
+    """Twins of the scenes linked under ``frames`` into ``out`` (skipped when already there);
+    returns the recon CLI's summary and its seconds summed over the scenes."""
+    summary = out / "summary.json"
+    if summary.is_file():
+        return _summary(summary)
+    _, extra, needs_bundle = VARIANTS[variant]
+    views = [] if "--views" in extra else ["--views", "top-down"]
+    cmd = [sys.executable, "-m", "recon", "--frames", str(frames), "--out", str(out), *views,
+           "--open-set", "--no-png", *extra]
+    if needs_bundle:
+        cmd += ["--checkpoint", str(bundle)]
+    print("$ " + shlex.join(cmd), flush=True)
+    subprocess.run(cmd, cwd=REPO, check=True)
+    return _summary(summary)
+
+
+def _summary(path: Path) -> tuple[dict, float]:
+    data = json.loads(path.read_text())
+    return data["summary"], sum(float(r.get("seconds", 0.0)) for r in data["scenes"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenes", type=int, default=10, help="first N test scenes")
+    ap.add_argument("--bundle", type=Path, default=DEFAULT_BUNDLE, help="exported posenet bundle")
+    ap.add_argument("--config", default=str(REPO / "configs" / "grasp" / "default.yaml"))
+    ap.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated subset of {list(VARIANTS)}")
+    args = ap.parse_args(argv)
+
+    from benchmarks.bench_grasp import cpu_model
+    from grasp.benchmark import load_config, run_benchmark
+
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = [v for v in variants if v not in VARIANTS]
+    if unknown:
+        raise SystemExit(f"unknown variants {unknown}; choose from {list(VARIANTS)}")
+    if any(VARIANTS[v][2] for v in variants) and not args.bundle.is_file():
+        raise SystemExit(f"no bundle {args.bundle}: run `python -m benchmarks.train_tiny` first (or pass --bundle)")
+    folders = sorted(p for p in TEST_SCENES.glob("test_*") if (p / "scene.json").is_file())[: args.scenes]
+    if not folders:
+        raise SystemExit(f"no test scenes under {TEST_SCENES}: python -m data generate --config "
+                         "configs/data/bench.yaml --out cache/datasets/bench")
+    root = REPO / "cache" / "twin_grasp" / f"first{len(folders)}"
+    frames = root / "frames"  # the chosen scene folders, linked, so the recon CLI sees only them
+    frames.mkdir(parents=True, exist_ok=True)
+    for f in folders:
+        link = frames / f.name
+        if not link.exists():
+            link.symlink_to(f)
+    # The recon CLI finds the object database through the dataset.json above the frames.
+    meta = frames / "dataset.json"
+    if not meta.exists():
+        meta.symlink_to(TEST_SCENES.parent / "dataset.json")
+    config = load_config(args.config)
+    rows = []
+    load0 = os.getloadavg()[0]
+    for v in variants:
+        recon, t_recon = reconstruct(v, frames, args.bundle.resolve(), root / v / "twins")
+        summary = run_benchmark([f / "scene.json" for f in folders], "recon", config, root / v / "grasp",
+                                twins=root / v / "twins", progress=True)
+        rows.append((v, recon, summary, t_recon))
+    load1 = os.getloadavg()[0]
+
+    lines = [
+        "## Grasping through reconstructed twins, trajectory transfer (`python -m benchmarks.bench_twin_grasp`)",
+        "",
+        f"Machine: {cpu_model()}, {os.cpu_count()} cores; load average {load0:.2f} / {load1:.2f} before / after. "
+        f"Scenes: the first {len(folders)} test scenes of `cache/datasets/bench` (test-split models, unseen by the "
+        f"network), top-down view unless the row says otherwise, SimKinect depth, open-set matching (train-split models only); grasp config "
+        f"`{Path(args.config).relative_to(REPO) if Path(args.config).is_relative_to(REPO) else args.config}`. "
+        f"Network: `{args.bundle.relative_to(REPO) if args.bundle.is_relative_to(REPO) else args.bundle}`. "
+        "Every object is the target once; plan and execute in the twin, then replay the joint trajectory in "
+        "the original scene; success is judged there.",
+        "",
+        "| twin | unstable twins | scene CD mean (mm) | attempts | success | per category (bottle / bowl / can / mug) "
+        "| thesis | s per attempt |",
+        "|---|---:|---:|---:|---:|---|---|---:|",
+    ]
+    for v, recon, s, _ in rows:
+        cats = " / ".join(f"{100 * s.per_category[c]['rate']:.0f}%" if c in s.per_category else "-"
+                          for c in ("bottle", "bowl", "can", "mug"))
+        cd = recon.get("scene_chamfer_mm_mean")
+        lines.append(f"| {VARIANTS[v][0]} | {recon.get('unstable_scenes')} / {recon.get('simulated_scenes')} | "
+                     f"{'-' if cd is None else f'{cd:.2f}'} | {s.n_attempts} | **{100 * s.success_rate:.1f}%** | {cats} | "
+                     f"{THESIS[v]} | {s.mean_s:.2f} |")
+    lines += ["", "Failure reasons:", "", "| twin | " + " | ".join(["reason", "attempts"]) + " |", "|---|---|---:|"]
+    for v, _, s, _ in rows:
+        for r, n in s.reasons.items():
+            lines.append(f"| {v} | {r} | {n} |")
+    lines += [
+        "",
+        "Reconstruction seconds (all scenes, including the metrics and their stability simulation): "
+        + ", ".join(f"{v} {t:.0f} s" for v, _, _, t in rows) + ".",
+        "",
+        "Setup differences: the thesis's twins came from the full FFB6D-8OBB trained on its SAPIEN "
+        "dataset (ShapeNet models, 30 test scenes) and the plane baseline was run on its 50 grasp scenes; "
+        "ours use the tiny network of `benchmarks.train_tiny` (23 min on a CPU) and procedural models. "
+        "Without the refinement, twins built from tilted pose estimates topple in the twin itself, which "
+        "fails the attempt there (counted as collision_on_approach: a neighbour falls). The oracle twin "
+        "(`benchmarks/results/grasp_oracle_contact_patch.md`) is the upper bound of the approach.",
+        "",
+    ]
+    text = "\n".join(lines)
+    write_text_atomic(RESULT, text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

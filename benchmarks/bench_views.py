@@ -1,0 +1,180 @@
+"""Thesis Figure 3.11: pose accuracy from the top-down view only vs from all views.
+
+    python -m benchmarks.bench_views [--results outputs/posenet/tiny/test_results/pred]
+
+Reads the per-frame result JSONs that ``python -m posenet predict`` writes (by default
+those of ``benchmarks.train_tiny``: the tiny model on the 30 held-out test scenes of
+``cache/datasets/bench``, 11 views each, view 0 the top-down one). Frame files are named
+``<scene>__<view>.json``.
+
+Figure 3.11 reports, per view set, the fraction of ground-truth objects whose matched
+prediction is within 5 deg 1 cm and 5 deg 5 cm, and the means over matched objects of the
+exact ("pyt3d") and NOCS-compatible 3D IoU, the scale error, the rotation error (deg) and
+the translation error (cm). We match each ground-truth object to the same-class prediction
+of highest exact IoU in its frame (unmatched objects count as failures in the accuracies and
+are left out of the means; their number is reported). The NOCS-protocol mAP of each view
+set is given beside it.
+
+Writes ``benchmarks/results/views.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from data.atomic import write_text_atomic
+from posenet.metrics import (
+    compute_pose_map_modes,
+    iou_3d_batch,
+    pose_errors_batch,
+    read_results_json,
+    reported_values,
+    symmetric_mask,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_RESULTS = REPO / "outputs" / "posenet" / "tiny" / "test_results" / "pred"
+RESULT = REPO / "benchmarks" / "results" / "views.md"
+TOP_DOWN_VIEW = 0
+# Figure 3.11 (FFB6D-8OBB on the thesis's SAPIEN test scenes): all views, top-down only.
+# The figure is a chart whose extracted text interleaves the two rows; this pairing is the
+# one under which every top-down value is the better one, as the thesis's text says.
+THESIS = {
+    "all views": (0.521073, 0.754789, 0.645740, 0.456587, 0.015299, 17.480230, 1.172080),
+    "top-down": (0.629504, 0.794331, 0.845374, 0.606689, 0.013197, 13.331079, 0.905782),
+}
+COLUMNS = ("5°1cm", "5°5cm", "mIoU exact", "mIoU NOCS", "scale err", "rot err (°)", "trans err (cm)")
+
+
+def view_of(path: Path) -> int:
+    """View index from a ``<scene>__<view>.json`` file name."""
+    try:
+        return int(path.stem.rsplit("__", 1)[1])
+    except (IndexError, ValueError) as err:
+        raise ValueError(f"{path}: expected a frame file named <scene>__<view>.json") from err
+
+
+def matched_errors(frames) -> dict[str, np.ndarray]:
+    """Per ground-truth object: errors of its best-IoU same-class prediction (NaN if none)."""
+    rows: dict[str, list[float]] = {k: [] for k in ("rot", "trans", "scale", "iou_exact", "iou_nocs")}
+    for f in frames:
+        sym = symmetric_mask(f.gt_class_ids, f.gt_handle_visibility if f.gt_handle_visibility is not None
+                             else np.ones(f.num_gt, bool))
+        for g in range(f.num_gt):
+            cand = np.flatnonzero(f.pred_class_ids == f.gt_class_ids[g])
+            if cand.size == 0:
+                for v in rows.values():
+                    v.append(np.nan)
+                continue
+            n = cand.size
+            gt_rt = np.repeat(f.gt_RTs[g][None], n, 0)
+            gt_s = np.repeat(f.gt_scales[g][None], n, 0)
+            exact = iou_3d_batch(f.pred_RTs[cand], f.pred_scales[cand], gt_rt, gt_s, mode="exact",
+                                 symmetric=bool(sym[g]))
+            best = int(np.argmax(exact))
+            if exact[best] <= 0.0:
+                for v in rows.values():
+                    v.append(np.nan)
+                continue
+            p = cand[best]
+            nocs = iou_3d_batch(f.pred_RTs[p][None], f.pred_scales[p][None], gt_rt[:1], gt_s[:1], mode="nocs",
+                                symmetric=bool(sym[g]))[0]
+            hv = True if f.gt_handle_visibility is None else bool(f.gt_handle_visibility[g])
+            err = pose_errors_batch(f.pred_RTs[p][None], f.gt_RTs[g][None], f.gt_class_ids[g:g + 1], hv,
+                                    scales_pred=f.pred_scales[p][None], scales_gt=f.gt_scales[g][None])
+            rows["rot"].append(float(err.rot_deg[0]))
+            rows["trans"].append(float(err.trans_cm[0]))
+            rows["scale"].append(float(err.scale_err[0]))
+            rows["iou_exact"].append(float(exact[best]))
+            rows["iou_nocs"].append(float(nocs))
+    return {k: np.asarray(v, float) for k, v in rows.items()}
+
+
+def figure_row(e: dict[str, np.ndarray]) -> tuple[float, ...]:
+    ok = ~np.isnan(e["rot"])
+    rot, trans = np.where(ok, e["rot"], np.inf), np.where(ok, e["trans"], np.inf)
+    return (float(np.mean((rot < 5) & (trans < 1))), float(np.mean((rot < 5) & (trans < 5))),
+            float(np.nanmean(e["iou_exact"])), float(np.nanmean(e["iou_nocs"])), float(np.nanmean(e["scale"])),
+            float(np.nanmean(e["rot"])), float(np.nanmean(e["trans"])))
+
+
+def run(results: Path) -> str:
+    files = sorted(results.glob("*.json"))
+    if not files:
+        raise FileNotFoundError(f"no result JSONs in {results}: run `python -m benchmarks.train_tiny` first")
+    sets = {"all views": files, "top-down": [p for p in files if view_of(p) == TOP_DOWN_VIEW]}
+    lines = [
+        "## Top-down view vs all views (thesis Figure 3.11; `python -m benchmarks.bench_views`)",
+        "",
+        f"Machine: {platform.processor() or platform.machine()}, Python {platform.python_version()}. "
+        f"Results: `{results.relative_to(REPO) if results.is_relative_to(REPO) else results}` "
+        f"({len(files)} frames; top-down = view {TOP_DOWN_VIEW}).",
+        "",
+        "Each ground-truth object is matched to the same-class prediction of highest exact IoU in its "
+        "frame; 5°1cm / 5°5cm are fractions of all ground-truth objects (an unmatched one fails), the "
+        "other columns means over the matched ones. Rotation error about the symmetry axis is ignored "
+        "for symmetric objects, as in NOCS.",
+        "",
+        "| views | frames | GT objects | unmatched | " + " | ".join(COLUMNS) + " |",
+        "|---|---:|---:|---:|" + "---:|" * len(COLUMNS),
+    ]
+    maps = {}
+    for name, paths in sets.items():
+        frames = [f for p in paths for f in read_results_json(p)]
+        e = matched_errors(frames)
+        row = figure_row(e)
+        n_gt = int(e["rot"].size)
+        lines.append(f"| {name} (ours) | {len(paths)} | {n_gt} | {int(np.isnan(e['rot']).sum())} | "
+                     + " | ".join(f"{v:.3f}" for v in row) + " |")
+        maps[name] = compute_pose_map_modes(frames, iou_modes=("exact", "nocs"), class_ids=(1, 2, 4, 6))
+    for name, row in THESIS.items():
+        lines.append(f"| {name} (thesis) | | | | " + " | ".join(f"{v:.3f}" for v in row) + " |")
+    lines += [
+        "",
+        "NOCS-protocol mAP (%) of the same frames:",
+        "",
+        "| views | IoU mode | IoU25 | IoU50 | IoU75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm | 10°10cm |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    keys = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
+    for name, by_mode in maps.items():
+        for mode, res in by_mode.items():
+            vals = reported_values(res)
+            lines.append(f"| {name} | {mode} | " + " | ".join(f"{100 * float(vals[k]):.1f}" for k in keys) + " |")
+    lines += [
+        "",
+        "Per view (predicted segmentation; views are ordered ring by ring, view 0 the top-down one):",
+        "",
+        "| view | frames | " + " | ".join(COLUMNS) + " |",
+        "|---:|---:|" + "---:|" * len(COLUMNS),
+    ]
+    for v in sorted({view_of(p) for p in files}):
+        paths = [p for p in files if view_of(p) == v]
+        row = figure_row(matched_errors([f for p in paths for f in read_results_json(p)]))
+        lines.append(f"| {v} | {len(paths)} | " + " | ".join(f"{x:.3f}" for x in row) + " |")
+    lines += [
+        "",
+        "Setup differences: the thesis's network is the full FFB6D-8OBB trained on its SAPIEN dataset "
+        "(ShapeNet models); ours is the tiny preset trained 23 min on a CPU on procedural models (31 of the 1201 views "
+        "per training scene, so 80 top-down frames of 2480), so absolute values are far apart.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, help="folder of per-frame result JSONs")
+    args = parser.parse_args(argv)
+    text = run(args.results.resolve())
+    write_text_atomic(RESULT, text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
