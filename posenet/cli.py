@@ -5,8 +5,9 @@ A :class:`~lightning.pytorch.cli.LightningCLI` over :class:`~posenet.module.Pose
 configs have three callback groups, each always present:
 
 * ``checkpoint`` (:class:`~lightning.pytorch.callbacks.ModelCheckpoint`): by default the best
-  ``val/exact/10deg5cm`` plus ``last.ckpt``; give ``checkpoint.dirpath`` so that
-  ``fit --ckpt_path last`` finds the last checkpoint of an earlier run;
+  ``val/exact/10deg5cm`` plus ``last.ckpt`` (overwritten by a new run, no ``-v1`` copies);
+  give ``checkpoint.dirpath`` so that ``fit --ckpt_path last`` finds the last checkpoint of
+  an earlier run;
 * ``lr_monitor`` (:class:`~lightning.pytorch.callbacks.LearningRateMonitor`, per step, as ``train/lr``);
 * ``results`` (:class:`~posenet.module.PoseResultWriter`): ``predict`` writes one JSON per
   frame into ``results.output_dir``/{pred,gtseg}/ for ``python -m posenet evaluate``.
@@ -73,6 +74,8 @@ class PoseCLI(LightningCLI):
             "checkpoint.save_last": True,
             "checkpoint.filename": "epoch{epoch:03d}-step{step:07d}",
             "checkpoint.auto_insert_metric_name": False,
+            # A new run overwrites last.ckpt instead of writing last-v1.ckpt next to a stale one.
+            "checkpoint.enable_version_counter": False,
         })
         parser.add_lightning_class_args(LoggedLearningRate, "lr_monitor")
         parser.set_defaults({"lr_monitor.logging_interval": "step"})

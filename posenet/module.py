@@ -232,7 +232,7 @@ class PoseModule(L.LightningModule):
         terms = self.loss(outputs, batch)
         bs = int(batch["cloud"].shape[0])
         train = stage == "train"
-        kw = {"on_step": train, "on_epoch": True, "batch_size": bs, "sync_dist": not train}
+        kw = {"on_step": train, "on_epoch": True, "batch_size": bs, "sync_dist": True}
         self.log(f"{stage}/loss", terms["loss"], prog_bar=True, **kw)
         self.log_dict({f"{stage}/loss_{k}": terms[k].detach() for k in ("seg", "kp", "ctr")}, **kw)
         with torch.no_grad():
@@ -285,8 +285,9 @@ class PoseModule(L.LightningModule):
                 continue
             values = metric.compute()  # synchronised over DDP ranks by torchmetrics
             self.pose_map_values[key] = {k: float(v) for k, v in values.items()}
-            # Every rank holds the same synchronised values, so no further reduction.
-            self.log_dict({prefix + k: v.float() for k, v in values.items()}, sync_dist=False)
+            # Every rank holds the same synchronised values; the (mean) reduction of sync_dist
+            # leaves them unchanged and tells Lightning they are global.
+            self.log_dict({prefix + k: v.float() for k, v in values.items()}, sync_dist=True)
             metric.reset()
 
     # ------------------------------------------------------------------ optimisation
