@@ -18,7 +18,7 @@ trainer:
   devices: 1
   precision: 32-true
   max_time: "00:00:30:00"   # DD:HH:MM:SS; a final validation and last.ckpt follow the stop
-  max_epochs: 4              # 4 x 620 steps, about 30 min on 2 quiet cores; sets the CyclicLR steps
+  max_epochs: 2              # 2 x 620 steps: 20-26 min at 0.8-1.2 steps/s on 2 (shared) cores
   check_val_every_n_epoch: 1
   limit_val_batches: 40      # 40 x 4 = 160 of the 330 test frames per epoch (all of them in `test`/`predict`)
   num_sanity_val_steps: 0
@@ -63,7 +63,7 @@ model:
   lr: 0.003
   base_lr: 0.0001
   lr_schedule: cyclic
-  cycle_step_size: null      # a sixth of max_epochs x steps: FFB6D's three triangular cycles, ending low
+  cycle_step_size: 310       # half a cycle: two triangular cycles (FFB6D uses three), ending low at step 1240
 data:
   train_root: cache/datasets/bench/train
   val_root: cache/datasets/bench/test
