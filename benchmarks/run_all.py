@@ -39,6 +39,9 @@ QUICK = [
 ]
 LONG = [
     ("posenet_tiny_result", "benchmarks.train_tiny", []),
+    ("posenet_trained", "benchmarks.bench_posenet",
+     ["--bundle", "outputs/posenet/tiny/model.pt", "--frames", "cache/datasets/bench/test", "--sizes", "tiny",
+      "--out", "benchmarks/results/posenet_trained.md"]),
     ("views", "benchmarks.bench_views", []),
     ("recon", "benchmarks.bench_recon", ["--study"]),
     ("grasp", "benchmarks.bench_grasp", []),
@@ -52,7 +55,8 @@ LONG = [
     ("twin_grasp", "benchmarks.bench_twin_grasp", []),
 ]
 
-ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_tiny_result", "views",
+ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_trained", "posenet_tiny_result",
+         "views",
          "recon", "twin_grasp", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
          "grasp_antipodal_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_antipodal_between_fingers",
          "grasp", "planner"]
