@@ -30,13 +30,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from benchmarks.machine import cpu_model
+
 RESULTS = Path(__file__).resolve().parent / "results" / "generation.md"
 
 
 def machine() -> str:
-    cpu = next((ln.split(":", 1)[1].strip() for ln in Path("/proc/cpuinfo").read_text().splitlines()
-                if ln.startswith("model name")), "unknown CPU")
-    return f"{cpu}, {os.cpu_count()} logical cores, Python {platform.python_version()}"
+    return f"{cpu_model()}, {os.cpu_count()} logical cores, Python {platform.python_version()}"
 
 
 def stage_times(n_views: int) -> dict[str, float]:

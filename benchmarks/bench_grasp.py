@@ -26,6 +26,7 @@ import statistics  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -34,13 +35,6 @@ BENCH_SCENES = Path("cache/datasets/bench")
 # thesis Table 2.2 and section 3.2.2, for comparison
 THESIS = ("Thesis (Table 2.2, 3.2.2; its own 50 scenes): simple antipodal baseline 71.25% (clean depth), "
           "Contact-GraspNet 74.81% (clean) / 62.60% (noisy), plane-based reconstruction twin 65.01%.")
-
-
-def cpu_model() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown CPU"
 
 
 def machine_line(load0: float, load1: float) -> str:

@@ -28,6 +28,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 from data.conventions import make_sRT  # noqa: E402
 from posenet.metrics import FrameResult, compute_pose_map_modes, iou_3d_batch  # noqa: E402
@@ -92,16 +93,6 @@ def measure(fn: Callable[[], object], repeats: int, warmup: bool = True) -> tupl
         wall.append(time.perf_counter() - t0)
         cpu.append(time.thread_time() - c0)
     return statistics.median(wall), statistics.median(cpu)
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def run(pairs: int, frames: int, repeats: int) -> str:

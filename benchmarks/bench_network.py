@@ -35,6 +35,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 from posenet.losses import PoseLoss  # noqa: E402
 from posenet.network.ffb6d import FFB6D, FFB6DConfig  # noqa: E402
@@ -43,16 +44,6 @@ from posenet.voting import VotingConfig, vote_poses  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "network.md"
 FFB6D_REPORTED_PARAMS = 33.8e6
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def timed(fn: Callable[[], object], iterations: int, device: torch.device) -> tuple[float, float]:

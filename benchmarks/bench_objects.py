@@ -28,20 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.machine import cpu_model
 from data.atomic import write_text_atomic
 from data.objects.database import THESIS_COUNTS, ObjectDatabase, _build_one, plan_procedural, scale_counts
 
 RESULTS = Path(__file__).resolve().parent / "results" / "objects.md"
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def cpu_seconds() -> float:

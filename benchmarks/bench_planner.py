@@ -28,6 +28,7 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "planner.md"
@@ -36,13 +37,6 @@ RESULTS = Path(__file__).resolve().parent / "results" / "planner.md"
 OBJECTS = [(-0.12, -0.10, 0.030, 0.12), (0.00, -0.14, 0.040, 0.08), (0.12, -0.08, 0.025, 0.20),
            (-0.14, 0.06, 0.035, 0.10), (0.02, 0.02, 0.033, 0.12), (0.14, 0.08, 0.028, 0.15),
            (-0.04, 0.15, 0.045, 0.07), (0.10, 0.18, 0.030, 0.10)]
-
-
-def cpu_model() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or "unknown CPU"
 
 
 def timed(fn: Callable[[], object]) -> tuple[float, float, object]:

@@ -35,6 +35,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 from data.sampling import InputConfig  # noqa: E402
 from posenet.network import FFB6D, FFB6DConfig  # noqa: E402
@@ -48,14 +49,7 @@ CORNER_SIGNS = torch.tensor([[+1, +1, +1], [+1, +1, -1], [-1, +1, +1], [-1, +1, 
 
 
 def machine(device: str) -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if device == "cuda" and torch.cuda.is_available() else ""
     return (f"{cpu}, {os.cpu_count()} cores visible{gpu}; Python {platform.python_version()}, torch {torch.__version__}, "
             f"numpy {np.__version__}; torch threads {torch.get_num_threads()}, OMP_WAIT_POLICY="

@@ -29,20 +29,11 @@ import sys
 import time
 from pathlib import Path
 
+from benchmarks.machine import cpu_model
 from data.atomic import write_text_atomic
 
 RESULTS = Path(__file__).resolve().parent / "results" / "recon.md"
 DEFAULT_DATASET = Path("cache/datasets/bench")
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _open_db(dataset: Path, explicit: str | None):

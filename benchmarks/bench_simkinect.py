@@ -26,6 +26,7 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 from data.simkinect import KinectNoiseParams, add_kinect_noise, add_kinect_noise_reference  # noqa: E402
 from data.simkinect.fast import noise_from_draws, noise_from_draws_numpy  # noqa: E402
@@ -93,16 +94,6 @@ def measure_interleaved(
         sw, sc = _times(slow, 1)
         walls[0].extend(fw), walls[1].extend(fc), walls[2].extend(sw), walls[3].extend(sc)
     return _timing(walls[0], walls[1]), _timing(walls[2], walls[3])
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def run(repeats: int, reference_frames: int, torch_batch: int) -> str:

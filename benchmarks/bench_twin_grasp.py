@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated subset of {list(VARIANTS)}")
     args = ap.parse_args(argv)
 
-    from benchmarks.bench_grasp import cpu_model
+    from benchmarks.machine import cpu_model
     from grasp.benchmark import load_config, run_benchmark
 
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]

@@ -36,6 +36,7 @@ from pathlib import Path  # noqa: E402
 
 import yaml  # noqa: E402
 
+from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,16 +61,6 @@ def run(cmd: list[str], log: Path) -> float:
     if proc.returncode != 0:
         raise SystemExit(f"command failed ({proc.returncode}); see {log}")
     return time.perf_counter() - t
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def main(argv: list[str] | None = None) -> int:
