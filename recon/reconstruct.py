@@ -59,7 +59,10 @@ class ReconConfig:
     ``views``: ``"top-down"`` (view 0), ``"all"`` (every frame given) or a list of view
     ids; ``depth``: the depth the points come from (``clean`` render or SimKinect
     ``noisy``); ``model_set``: ``open`` (train-split models only) or ``closed`` (all
-    models); ``min_score``: detections below are ignored; ``table``: size and thickness of
+    models); ``min_score``: detections below are ignored; ``max_detections``: at most this
+    many per view, the highest-scoring ones (a tabletop holds about ten objects; a poorly
+    trained network can report dozens of overlapping boxes, and the refinement's pairwise
+    work grows with their square); ``table``: size and thickness of
     the twin's table (its height is estimated).
     """
 
@@ -70,6 +73,7 @@ class ReconConfig:
     depth: Literal["clean", "noisy"] = "noisy"
     refine: bool = True
     min_score: float = 0.0
+    max_detections: int = 32
     table: TableSpec = field(default_factory=TableSpec)
     matching: MatchingConfig = MatchingConfig()
     support: SupportConfig = SupportConfig()
@@ -84,6 +88,8 @@ class ReconConfig:
         for name, allowed in checks.items():
             if getattr(self, name) not in allowed:
                 raise ValueError(f"ReconConfig.{name} must be one of {allowed}, got {getattr(self, name)!r}")
+        if not (isinstance(self.max_detections, int) and self.max_detections >= 1):
+            raise ValueError(f"ReconConfig.max_detections must be an integer >= 1, got {self.max_detections!r}")
         v = self.views
         if not (v in ("top-down", "all") or (isinstance(v, (list, tuple)) and all(isinstance(i, int) for i in v))):
             raise ValueError(f"ReconConfig.views must be 'top-down', 'all' or a list of view ids, got {v!r}")
@@ -269,8 +275,14 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
     points_world = []
     for f in frames:
         dets = []
-        for d in detect(f, cfg, predictor):
+        found = list(detect(f, cfg, predictor))
+        scores = np.array([d.score if np.isfinite(d.score) else -np.inf for d in found], dtype=float)
+        # the detector's order is kept (twin instance ids follow it); only the excess goes
+        best = set(np.argsort(-scores, kind="stable")[: cfg.max_detections].tolist())
+        for k, d in enumerate(found):
             why = _valid(d, cfg.min_score)
+            if why is None and k not in best:
+                why = f"beyond the {cfg.max_detections} highest-scoring detections of the view (max_detections)"
             if why is None:
                 dets.append(d)
             else:

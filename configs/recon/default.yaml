@@ -8,6 +8,7 @@ views: top-down          # top-down | all | [view ids]
 depth: noisy             # clean | noisy (SimKinect)
 refine: true
 min_score: 0.0
+max_detections: 32     # per view, highest scores first (a poorly trained network can report dozens)
 table: {size: [1.2, 1.0], thickness: 0.05}
 matching:
   distance: visible      # one-way | two-way | visible (benchmarks/results/recon.md compares them)

@@ -100,6 +100,39 @@ def test_bad_detections_are_skipped_with_a_reason(recon_scene_dir, small_db, cap
         reconstruct_scene([frame], small_db, ReconConfig(detector="predictor"))
 
 
+class FloodingPredictor:
+    """A detector that reports every object three times with falling scores, as a poorly
+    trained network's overlapping boxes do."""
+
+    def __init__(self, frame):
+        self.frame = frame
+
+    def predict(self, rgb, depth, intrinsics):
+        import copy
+
+        dets = []
+        for k, score in enumerate((0.9, 0.5, 0.2)):
+            for d in oracle_detections(self.frame, "noisy", OracleConfig(noise=None)):
+                d = copy.deepcopy(d)
+                d.score = score - 0.01 * d.instance_id
+                d.instance_id += 100 * k
+                dets.append(d)
+        return dets
+
+
+def test_max_detections_keeps_the_highest_scores_in_the_detectors_order(recon_scene_dir, small_db):
+    frame = read_frame(recon_scene_dir, "0000")
+    n = len(frame.instances)
+    cfg = ReconConfig(detector="predictor", max_detections=n, refine=False)
+    res = reconstruct_scene([frame], small_db, cfg, predictor=FloodingPredictor(frame))
+    assert len(res.skipped) == 2 * n
+    assert all("max_detections" in s["reason"] for s in res.skipped)
+    kept = [d.instance_id for d in res.detections]
+    assert kept == sorted(kept) and max(kept) < 100  # the first, best-scored copy of each object
+    with pytest.raises(ValueError, match="max_detections"):
+        ReconConfig(max_detections=0)
+
+
 def test_all_views_are_fused(recon_scene_dir, small_db):
     cfg = ReconConfig(views="all", oracle=OracleConfig(noise=PoseNoise(3.0, 0.005, 0.03)))
     res = reconstruct_scene(recon_scene_dir, small_db, cfg)
