@@ -177,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     load_after = os.getloadavg()[0]
     frames_desc = f"frames of `{args.frames}`" if args.frames else "synthetic 640x480 box scenes (6 boxes on a plane)"
     lines = [
-        "## Pose module: training and end-to-end inference (`python -m benchmarks.bench_posenet`)",
+        "## Pose module: training and end-to-end inference (`python -m benchmarks.bench_posenet`)"
+        if args.bundle is None else
+        f"## Pose module with trained weights (`python -m benchmarks.bench_posenet --bundle {args.bundle} ...`)",
         "",
         f"Machine: {machine(args.device)}. Load average before/after: {load_before:.2f} / {load_after:.2f} "
         "(a shared machine: figures taken under load are lower bounds).",

@@ -1,6 +1,8 @@
 """Grasping through reconstructed twins (thesis 3.3.6 and 3.2.2), with trajectory transfer.
 
     python -m benchmarks.bench_twin_grasp [--scenes 10] [--bundle outputs/posenet/tiny/model.pt]
+    python -m benchmarks.bench_twin_grasp --scenes 30 --variants ffb6d,ffb6d+refine \
+        --result benchmarks/results/twin_grasp_30.md          # the thesis's 30 test scenes
 
 For the first ``--scenes`` test scenes of ``cache/datasets/bench`` (top-down view unless named, SimKinect
 depth, open set: only train-split models in the matching database), each twin variant is
@@ -84,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bundle", type=Path, default=DEFAULT_BUNDLE, help="exported posenet bundle")
     ap.add_argument("--config", default=str(REPO / "configs" / "grasp" / "default.yaml"))
     ap.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated subset of {list(VARIANTS)}")
+    ap.add_argument("--result", type=Path, default=RESULT, help="Markdown section to write")
     args = ap.parse_args(argv)
 
     from benchmarks.machine import cpu_model
@@ -160,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
     ]
     text = "\n".join(lines)
-    write_text_atomic(RESULT, text)
+    write_text_atomic(args.result, text)
     print(text)
     return 0
 

@@ -55,11 +55,13 @@ LONG = [
     ("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
      ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
     ("twin_grasp", "benchmarks.bench_twin_grasp", []),
+    ("twin_grasp_30", "benchmarks.bench_twin_grasp",
+     ["--scenes", "30", "--variants", "ffb6d,ffb6d+refine", "--result", "benchmarks/results/twin_grasp_30.md"]),
 ]
 
 ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_trained", "posenet_tiny_result",
          "views",
-         "recon", "twin_grasp", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
+         "recon", "twin_grasp", "twin_grasp_30", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
          "grasp_antipodal_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_antipodal_between_fingers",
          "grasp", "planner"]
 

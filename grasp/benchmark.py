@@ -198,6 +198,10 @@ class DatabaseResolver:
         root = root.resolve()
         if root not in self._open:
             self._open[root] = ObjectDatabase.open(root)
+        db = self._open[root]
+        if self.objects is None and spec.object_db and not Path(spec.object_db).is_dir() and db.id != spec.object_db:
+            raise ValueError(f"scene {spec.scene_id} names object database {spec.object_db!r}, but {root} holds "
+                             f"{db.id!r}: pass objects= (--objects) with the database the scene was made from")
         return self._open[root]
 
 

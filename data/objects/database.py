@@ -255,7 +255,10 @@ class ObjectDatabase:
                     shutil.rmtree(d)
         index = {
             "version": INDEX_VERSION,
-            "id": f"procedural-seed{seed}",
+            # The folder's name: a scene's ``object_db`` names its database by this id, found
+            # under <cache>/objects/<id>; databases of one seed with other counts (the demo's
+            # thesis counts x 0.1) live in other folders and so get other ids.
+            "id": root.name,
             "source": "procedural",
             "seed": seed,
             "generator_version": GENERATOR_VERSION,

@@ -2,8 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from data.conventions import box_corners
-from data.conventions import make_sRT, rot_x, rot_y
+from data.conventions import box_corners, make_sRT, rot_x, rot_y
 from data.datamodule import PoseDataModule, PoseDataset, SampleConfig, collate, view_canonical_sRT
 from data.datasets import FrameDataset
 from data.sampling import InputConfig

@@ -142,7 +142,7 @@ def test_summary_counts_and_order(db):
     assert db.summary() == {c: {"train": tr, "test": te} for c, (tr, te) in SMALL.items()}
     keys = [(m.category, m.model_id) for m in db.models()]
     assert keys == sorted(keys) and len(set(keys)) == len(keys)
-    assert db.id == "procedural-seed3"
+    assert db.id == db.root.name  # what a scene's object_db names it by
     assert all(m.split == "test" for m in db.models("mug", "test"))
     m = db.models("can")[1]
     assert db.get("can", m.model_id) is m
@@ -339,7 +339,10 @@ def test_same_seed_gives_identical_files_and_other_seed_differs(tmp_path):
     b = ObjectDatabase.build_procedural(tmp_path / "b", seed=5, counts=counts, progress=False, workers=2)
     c = ObjectDatabase.build_procedural(tmp_path / "c", seed=6, counts=counts, progress=False)
     da, db_, dc = _tree_digest(a.root), _tree_digest(b.root), _tree_digest(c.root)
+    # every model file is identical; the indexes differ only in the id, the folder's name
+    assert da.pop("index.json") != db_.pop("index.json")
     assert da == db_
+    assert {**a.index, "id": "b"} == b.index and a.id == "a"
     assert da["mug/mug-0000/visual.obj"] != dc["mug/mug-0000/visual.obj"]
 
 
@@ -395,9 +398,11 @@ def test_concurrent_ensure_builds_once_and_agrees(tmp_path):
         summaries = pool.map(_ensure_in_child, [(root, counts), (root, counts)])
     assert summaries[0] == summaries[1] == {"bowl": {"train": 1, "test": 0}, "can": {"train": 2, "test": 1}}
     reference = ObjectDatabase.build_procedural(tmp_path / "alone", seed=4, counts=counts, progress=False)
-    shared = {k: v for k, v in _tree_digest(Path(root)).items() if k != ".build.lock"}
-    alone = {k: v for k, v in _tree_digest(reference.root).items() if k != ".build.lock"}
+    # the same files, bar the index's id (each folder's own name)
+    shared = {k: v for k, v in _tree_digest(Path(root)).items() if k not in (".build.lock", "index.json")}
+    alone = {k: v for k, v in _tree_digest(reference.root).items() if k not in (".build.lock", "index.json")}
     assert shared == alone
+    assert {**ObjectDatabase.open(root).index, "id": "alone"} == reference.index
     meta = Path(root) / "can" / "can-0000" / "meta.json"
     assert meta.stat().st_mode & 0o044 == 0o044  # readable by group and others: a shared database
 

@@ -201,3 +201,18 @@ def test_cli_runs_and_resumes(scenes, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["benchmark", "--method", "oracle", "--scenes", str(scenes), "--out", str(out), "--noisy"])
     assert main(["assets", "--quiet", "--cache-root", str(tmp_path / "robot")]) == 0
+
+
+def test_a_scene_finds_its_database_by_id_and_a_mismatch_is_named(small_db, tmp_path, monkeypatch):
+    import shutil
+
+    from grasp.benchmark import DatabaseResolver
+
+    monkeypatch.setenv("TABLETOP_TWIN_CACHE", str(tmp_path))
+    shutil.copytree(small_db.root, tmp_path / "objects" / small_db.id)
+    spec = SceneSpec("s", objects=[], object_db=small_db.id)
+    assert DatabaseResolver()(spec).id == small_db.id
+    # a folder whose index names another database (e.g. renamed by hand) is refused, not used
+    shutil.copytree(small_db.root, tmp_path / "objects" / "procedural-seed0")
+    with pytest.raises(ValueError, match="names object database 'procedural-seed0'.*holds 'procedural-small'"):
+        DatabaseResolver()(SceneSpec("s", objects=[], object_db="procedural-seed0"))
