@@ -124,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
     load1 = os.getloadavg()[0]
 
     lines = [
-        "## Grasping through reconstructed twins, trajectory transfer (`python -m benchmarks.bench_twin_grasp`)",
+        f"## Grasping through reconstructed twins, {len(folders)} test scenes, trajectory transfer "
+        f"(`python -m benchmarks.bench_twin_grasp --scenes {len(folders)}`)",
         "",
         f"Machine: {cpu_model()}, {os.cpu_count()} cores; load average {load0:.2f} / {load1:.2f} before / after. "
         f"Scenes: the first {len(folders)} test scenes of `cache/datasets/bench` (test-split models, unseen by the "
