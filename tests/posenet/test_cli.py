@@ -23,14 +23,6 @@ CONFIGS = sorted((REPO / "configs" / "posenet").glob("*.yaml"))
 FAST_NET = FFB6DConfig.tiny(image_width=80, image_height=60, n_points=1024)
 
 
-@pytest.fixture(autouse=True)
-def _few_threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(n)
-
-
 def load(name: str) -> dict:
     return yaml.safe_load((REPO / "configs" / "posenet" / name).read_text())
 

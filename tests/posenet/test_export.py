@@ -29,14 +29,6 @@ SIGNS = torch.tensor([[+1, +1, +1], [+1, +1, -1], [-1, +1, +1], [-1, +1, -1],
                       [+1, -1, +1], [+1, -1, -1], [-1, -1, +1], [-1, -1, -1]], dtype=torch.float32)
 
 
-@pytest.fixture(autouse=True)
-def _few_threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     """A PoseModule trained two steps on synthetic frames, its heads then turned so that

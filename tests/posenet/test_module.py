@@ -30,14 +30,6 @@ from posenet.voting import VotingConfig, vote_poses
 TINY = FFB6DConfig.tiny(image_width=64, image_height=48, n_points=1024)
 
 
-@pytest.fixture(autouse=True)
-def _few_threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(n)
-
-
 def gt_outputs(batch, noise=0.0, seed=0):
     """Network-shaped outputs equal to the batch targets (+ noise): an oracle network."""
     g = torch.Generator().manual_seed(seed)

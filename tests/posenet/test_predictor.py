@@ -17,14 +17,6 @@ from posenet.voting import VotingConfig, vote_poses
 NET = FFB6DConfig.tiny(image_width=64, image_height=48, n_points=1024)
 
 
-@pytest.fixture(autouse=True)
-def _few_threads():
-    n = torch.get_num_threads()
-    torch.set_num_threads(2)
-    yield
-    torch.set_num_threads(n)
-
-
 def voting_network(cfg: FFB6DConfig = NET, seed: int = 0) -> FFB6D:
     """A randomly initialised network whose offset heads are turned so that voting finds
     boxes: near-zero centre offsets (votes = points) and corner offsets of an 8 cm cube.
