@@ -1,7 +1,7 @@
 """Grasping through reconstructed twins (thesis 3.3.6 and 3.2.2), with trajectory transfer.
 
     python -m benchmarks.bench_twin_grasp [--scenes 10] [--bundle outputs/posenet/tiny/model.pt]
-    python -m benchmarks.bench_twin_grasp --scenes 30 --variants ffb6d,ffb6d+refine \
+    python -m benchmarks.bench_twin_grasp --scenes 30 --variants ffb6d,ffb6d+refine,planes \
         --result benchmarks/results/twin_grasp_30.md          # the thesis's 30 test scenes
 
 For the first ``--scenes`` test scenes of ``cache/datasets/bench`` (top-down view unless named, SimKinect

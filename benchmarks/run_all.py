@@ -55,7 +55,7 @@ LONG = [
      ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
     ("twin_grasp", "benchmarks.bench_twin_grasp", []),
     ("twin_grasp_30", "benchmarks.bench_twin_grasp",
-     ["--scenes", "30", "--variants", "ffb6d,ffb6d+refine", "--result", "benchmarks/results/twin_grasp_30.md"]),
+     ["--scenes", "30", "--variants", "ffb6d,ffb6d+refine,planes", "--result", "benchmarks/results/twin_grasp_30.md"]),
 ]
 
 ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_trained", "posenet_tiny_result",
