@@ -106,6 +106,7 @@ def run(results: Path) -> str:
     files = sorted(results.glob("*.json"))
     if not files:
         raise FileNotFoundError(f"no result JSONs in {results}: run `python -m benchmarks.train_tiny` first")
+    by_file = {p: read_results_json(p) for p in files}  # each file read once
     sets = {"all views": files, "top-down": [p for p in files if view_of(p) == TOP_DOWN_VIEW]}
     lines = [
         "## Top-down view vs all views (thesis Figure 3.11; `python -m benchmarks.bench_views`)",
@@ -124,7 +125,7 @@ def run(results: Path) -> str:
     ]
     maps = {}
     for name, paths in sets.items():
-        frames = [f for p in paths for f in read_results_json(p)]
+        frames = [f for p in paths for f in by_file[p]]
         e = matched_errors(frames)
         row = figure_row(e)
         n_gt = int(e["rot"].size)
@@ -154,7 +155,7 @@ def run(results: Path) -> str:
     ]
     for v in sorted({view_of(p) for p in files}):
         paths = [p for p in files if view_of(p) == v]
-        row = figure_row(matched_errors([f for p in paths for f in read_results_json(p)]))
+        row = figure_row(matched_errors([f for p in paths for f in by_file[p]]))
         lines.append(f"| {v} | {len(paths)} | " + " | ".join(f"{x:.3f}" for x in row) + " |")
     lines += [
         "",

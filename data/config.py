@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -16,9 +17,8 @@ from typing import Any
 import yaml
 
 from data.render import RenderConfig
-from data.scene_spec import TableSpec
 from data.scenes import SamplerConfig
-from data.sim import PhysicsConfig, StabilityConfig
+from data.sim import PhysicsConfig
 from data.viewpoints import ViewpointConfig
 
 
@@ -105,34 +105,43 @@ class DatasetConfig:
         return dataclasses.asdict(self)
 
 
-_NESTED = {
-    "objects": ObjectsConfig, "sampler": SamplerConfig, "viewpoints": ViewpointConfig,
-    "render": RenderConfig, "noise": NoiseConfig, "physics": PhysicsConfig,
-    "stability": StabilityConfig, "table": TableSpec,
-}
-
-
-def from_dict(cls: type, raw: dict[str, Any], where: str) -> Any:
-    """Build dataclass ``cls`` from ``raw``, recursing into nested config dataclasses."""
+def from_dict(cls: type, raw: Any, where: str) -> Any:
+    """Build dataclass ``cls`` from the mapping ``raw`` (a YAML section), led by the type hints:
+    fields typed as a config dataclass (or ``X | None``) recurse, ``dict[str, X]`` of
+    dataclasses recurse per entry, lists become tuples where a tuple is declared. An
+    instance of ``cls`` is returned as is. Errors name ``where``, the key path and the key.
+    The one config reader of the project (``recon`` and ``grasp`` configs use it too)."""
+    if isinstance(raw, cls):
+        return raw
     if not isinstance(raw, dict):
         raise ValueError(f"{where}: expected a mapping for {cls.__name__}, got {type(raw).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(raw) - set(fields)
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(raw) - names
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for {cls.__name__}; known: {sorted(fields)}")
-    kwargs: dict[str, Any] = {}
-    for key, value in raw.items():
-        sub = f"{where}:{key}"
-        if key == "sets" and cls is DatasetConfig:
-            kwargs[key] = {name: from_dict(SceneSetConfig, v, f"{sub}.{name}") for name, v in value.items()}
-        elif key in _NESTED and isinstance(value, dict):
-            kwargs[key] = from_dict(_NESTED[key], value, sub)
-        else:
-            hint = typing.get_type_hints(cls).get(key)
-            if typing.get_origin(hint) is tuple and isinstance(value, list):
-                value = tuple(value)
-            kwargs[key] = value
+        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for {cls.__name__}; known: {sorted(names)}")
+    kwargs = {key: _from_hint(hints[key], value, f"{where}:{key}") for key, value in raw.items()}
     try:
         return cls(**kwargs)
     except (TypeError, ValueError) as e:
         raise ValueError(f"{where}: {e}") from None
+
+
+def _from_hint(hint: Any, value: Any, where: str) -> Any:
+    """``value`` of a field typed ``hint`` (see :func:`from_dict`)."""
+    options = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, types.UnionType) else (hint,)
+    if isinstance(value, dict):
+        for option in options:
+            if dataclasses.is_dataclass(option) and isinstance(option, type):
+                return from_dict(option, value, where)
+            args = typing.get_args(option)
+            if typing.get_origin(option) is dict and len(args) == 2 and dataclasses.is_dataclass(args[1]):
+                return {k: from_dict(args[1], v, f"{where}.{k}") for k, v in value.items()}
+    if isinstance(value, list | tuple) and any(typing.get_origin(o) is tuple for o in options):
+        return _tuples(value)
+    return value
+
+
+def _tuples(value: Any) -> Any:
+    """Lists (nested too) as tuples."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list | tuple) else value

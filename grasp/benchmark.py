@@ -29,7 +29,6 @@ import os
 import statistics
 import time
 import traceback
-import typing
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from typing import Any
 import yaml
 
 from data.atomic import write_json_atomic, write_text_atomic
+from data.config import from_dict
 from data.scene_spec import SceneSpec
 from grasp.antipodal import COST_VARIANTS, AntipodalConfig
 from grasp.baselines.antipodal_explore import ExploreConfig
@@ -97,34 +97,8 @@ class GraspConfig:
         return cfg
 
 
-def _build(cls: type, raw: Any, where: str) -> Any:
-    """Dataclass ``cls`` from a mapping, recursing into dataclass-typed fields."""
-    if not isinstance(raw, dict):
-        raise ValueError(f"{where}: expected a mapping for {cls.__name__}, got {type(raw).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(raw) - fields
-    if unknown:
-        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for {cls.__name__}; known: {sorted(fields)}")
-    kwargs = {}
-    for key, value in raw.items():
-        hint = hints[key]
-        if dataclasses.is_dataclass(hint) and isinstance(hint, type):
-            kwargs[key] = _build(hint, value, f"{where}.{key}")
-        else:
-            kwargs[key] = _tuples(value) if typing.get_origin(hint) is tuple else value
-    try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}: {e}") from None
-
-
-def _tuples(value: Any) -> Any:
-    return tuple(_tuples(v) for v in value) if isinstance(value, list | tuple) else value
-
-
 def config_from_dict(raw: dict[str, Any], where: str = "grasp config") -> GraspConfig:
-    return _build(GraspConfig, raw or {}, where)
+    return from_dict(GraspConfig, raw or {}, where)
 
 
 def load_config(path: str | os.PathLike[str]) -> GraspConfig:

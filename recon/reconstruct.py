@@ -27,7 +27,6 @@ import dataclasses
 import logging
 import os
 import time
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -35,6 +34,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import yaml
 
+from data.config import from_dict
 from data.scene_spec import SceneSpec, TableSpec
 from recon.baselines.planes import PlanesConfig
 from recon.fusion import FusionConfig
@@ -111,31 +111,8 @@ class ReconConfig:
         return dataclasses.asdict(self)
 
 
-def build_config(cls: type, raw: Any, where: str) -> Any:
-    """Dataclass ``cls`` from a mapping, recursing into nested config dataclasses."""
-    if dataclasses.is_dataclass(raw) and isinstance(raw, cls):
-        return raw
-    if not isinstance(raw, dict):
-        raise ValueError(f"{where}: expected a mapping for {cls.__name__}, got {type(raw).__name__}")
-    hints = typing.get_type_hints(cls)
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(raw) - names
-    if unknown:
-        raise ValueError(f"{where}: unknown key(s) {sorted(unknown)} for {cls.__name__}; known: {sorted(names)}")
-    kwargs = {}
-    for key, value in raw.items():
-        hint = hints[key]
-        sub = [a for a in typing.get_args(hint) if dataclasses.is_dataclass(a)] or (
-            [hint] if dataclasses.is_dataclass(hint) else [])
-        if sub and isinstance(value, dict):
-            value = build_config(sub[0], value, f"{where}:{key}")
-        elif isinstance(value, list) and (typing.get_origin(hint) is tuple or key in ("size", "color")):
-            value = tuple(value)
-        kwargs[key] = value
-    try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{where}: {e}") from None
+# Configs are read by the data package's reader (hint-led, errors name file and key).
+build_config = from_dict
 
 
 @dataclass
