@@ -30,6 +30,7 @@ from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 from data.simkinect import KinectNoiseParams, add_kinect_noise, add_kinect_noise_reference  # noqa: E402
 from data.simkinect.fast import noise_from_draws, noise_from_draws_numpy  # noqa: E402
+from data.simkinect.normals import standard_normal  # noqa: E402
 from data.simkinect.params import checked_depth  # noqa: E402
 from data.simkinect.torch_noise import add_kinect_noise_torch  # noqa: E402
 
@@ -116,11 +117,12 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
         reference_frames,
     )
 
-    def draws() -> None:
+    def numpy_draws() -> None:
         rng.standard_normal((HEIGHT, WIDTH, 2))
         rng.standard_normal((HEIGHT, WIDTH))
 
-    drawn = measure(draws, repeats)
+    drawn_numpy = measure(numpy_draws, repeats)
+    drawn = measure(lambda: standard_normal(rng, 3 * HEIGHT * WIDTH), repeats)
     clean = checked_depth(depth)
     raw_shifts = rng.standard_normal((HEIGHT, WIDTH, 2))
     shifts = (raw_shifts * p.shift_std).astype(np.float32)
@@ -160,9 +162,10 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
         "| what | CPU ms / frame (median) | wall ms (median) | wall ms (min) | frames |",
         "| --- | ---: | ---: | ---: | ---: |",
         row("`add_kinect_noise` (fast: numba kernels), `default_rng` (PCG64)", fast),
-        row("of which: the mandated draws, 3 x H x W float64 normals (PCG64)", drawn),
+        row("of which: the mandated draws, 3 x H x W float64 normals, compiled PCG64 + ziggurat", drawn),
         row("of which: the model on pre-drawn noise", model),
-        row("`add_kinect_noise` with an SFC64 generator", fast_sfc),
+        row("the same draws by numpy's `Generator.standard_normal` (identical numbers)", drawn_numpy),
+        row("`add_kinect_noise` with an SFC64 generator (numpy draws: no compiled path)", fast_sfc),
         row("vectorised numpy + OpenCV path on pre-drawn noise (cross-check path)", vectorised),
         row("`add_kinect_noise_reference` (sequential loops)", ref),
         row(f"`add_kinect_noise_torch` on CPU, batch {torch_batch}, per frame", tor, per=torch_batch).replace(
@@ -173,8 +176,9 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
         f"Targets: <= 16 ms per frame ({'met' if fast.cpu_median <= 16 else 'not met'} in CPU time: "
         f"{fast.cpu_median:.1f} ms), >= 100x ({'met' if speedup_cpu >= 100 else 'not met'}). "
         "The thesis: 16 ms per frame with CUDA, about 2 s for the original sequential code. "
-        "The draws alone take most of the frame: they are fixed by the bit-exact interface "
-        "(numpy's float64 ziggurat normals), and a faster bit generator (SFC64) shortens them.",
+        "The draws are fixed by the bit-exact interface (numpy's float64 ziggurat normals); "
+        "`data.simkinect.normals` computes the same numbers from the same PCG64 state, compiled, "
+        "and leaves the generator where numpy would.",
         "",
     ]
     return "\n".join(lines)
@@ -183,7 +187,7 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=40, help="frames timed for the fast version")
-    parser.add_argument("--reference-frames", type=int, default=3, help="frames timed for the reference")
+    parser.add_argument("--reference-frames", type=int, default=5, help="frames timed for the reference")
     parser.add_argument("--torch-batch", type=int, default=4)
     parser.add_argument("--no-write", action="store_true", help="print only")
     args = parser.parse_args(argv)

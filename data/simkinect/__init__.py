@@ -18,7 +18,8 @@ Turns a clean rendered depth image (float metres, 0 = invalid) into a Kinect-lik
 5. **Final noise**: ``(35130 / round(35130 / round(100 z) + n / 6 + 0.5)) / 100`` with
    ``n = rng.normal(size=(H, W))`` drawn after the shifts; invalid stays 0.
 
-:func:`add_kinect_noise` (compiled numba kernels, about 100x faster; a vectorised numpy +
+:func:`add_kinect_noise` (compiled numba kernels and numpy's own PCG64 normals, compiled
+in :mod:`data.simkinect.normals`; about 170x faster on one core; a vectorised numpy +
 OpenCV twin is kept as a cross-check) and :func:`add_kinect_noise_reference` (the
 sequential loops, the executable spec) give bit-identical results for the same input and
 generator state; :func:`add_kinect_noise_torch` is the batched torch version for the

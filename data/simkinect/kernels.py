@@ -1,12 +1,12 @@
 """Compiled (numba) kernels of the fast SimKinect path: a few passes over the image.
 
 Same arithmetic, operation for operation, as :mod:`data.simkinect.fast`'s numpy code and
-hence as the reference: float32 shift maps, ``cv2.remap``'s bilinear rule (coordinates
-rounded to 1/32 px half to even, exact float32 weights, float64 sums in OpenCV's order,
-outside neighbours 0), float64 disparities, exact int64 window sums. No fastmath, so no
-contraction into fused multiply-adds; ``error_model="numpy"`` so x / 0 is inf as in numpy.
-Compiled code is cached next to this file (numba ``cache=True``): the first call in a
-fresh checkout compiles for several seconds, later processes load it.
+hence as the reference: float32 shift maps for ``cv2.remap`` (which does the bilinear
+resampling itself, as in the reference), float64 disparities, exact int64 window sums.
+No fastmath, so no contraction into fused multiply-adds; ``error_model="numpy"`` so
+x / 0 is inf as in numpy. Compiled code is cached next to this file (numba
+``cache=True``): the first call in a fresh checkout compiles for several seconds, later
+processes load it.
 """
 
 from __future__ import annotations
@@ -18,51 +18,41 @@ _JIT = dict(nopython=True, nogil=True, cache=True, error_model="numpy")
 
 
 @numba.jit(**_JIT)
-def pad_kernel(depth, padded):  # pragma: no cover - jitted
-    """Copy (H, W) float ``depth`` into (H + 2, W + 2) float64 ``padded``; NaN, inf and
-    negative values become 0, as do the two extra rows and columns."""
+def clean_kernel(depth, clean):  # pragma: no cover - jitted
+    """Copy (H, W) float ``depth`` into (H, W) float64 ``clean``, NaN, inf and negative
+    values set to 0 (what :func:`data.simkinect.params.checked_depth` returns)."""
     h, w = depth.shape
-    for y in range(h + 2):
-        for x in range(w + 2):
-            v = np.float64(depth[y, x]) if (y < h and x < w) else 0.0
-            padded[y, x] = v if (v >= 0.0 and v < np.inf) else 0.0
+    for y in range(h):
+        for x in range(w):
+            v = np.float64(depth[y, x])
+            clean[y, x] = v if (v >= 0.0 and v < np.inf) else 0.0
 
 
 @numba.jit(**_JIT)
-def disparity_kernel(padded, shifts, shift_scale, fb_steps, eps, inv8, disp8):  # pragma: no cover - jitted
-    """Steps 1-2. ``padded`` (H + 2, W + 2) f64: the depth with two zero rows and columns
-    after it, standing for everything outside; ``shifts`` (H, W, 2) raw draws, used as
-    ``float32(shift * shift_scale)``; writes ``disp8`` (H, W) integer disparity * steps,
-    -1 where invalid (``disp8``'s dtype must hold every value below ``inv8``)."""
-    h, w = disp8.shape
+def shift_maps_kernel(shifts, shift_scale, maps):  # pragma: no cover - jitted
+    """Step 1's sampling maps: ``maps`` (H, W, 2) float32 = pixel (x, y) +
+    ``float32(shifts * shift_scale)``, x clipped to [0, W] and y to [0, H]."""
+    h, w = maps.shape[0], maps.shape[1]
     f32 = np.float32
     wmax, hmax, zero = f32(w), f32(h), f32(0.0)
-    tab, inv_tab, one = f32(32.0), f32(1.0 / 32.0), f32(1.0)
     for y in range(h):
         fy = f32(y)
         for x in range(w):
             sx = f32(x) + f32(shifts[y, x, 0] * shift_scale)
             sy = fy + f32(shifts[y, x, 1] * shift_scale)
-            if sx < zero:
-                sx = zero
-            if sy < zero:
-                sy = zero
-            if sx > wmax:
-                sx = wmax
-            if sy > hmax:
-                sy = hmax
-            xi = np.int64(np.rint(sx * tab))  # x * 32 is exact; rint rounds half to even
-            yi = np.int64(np.rint(sy * tab))
-            x0, y0 = xi >> 5, yi >> 5  # in [0, W] and [0, H]: inside the padding
-            ax = f32(xi & 31) * inv_tab
-            ay = f32(yi & 31) * inv_tab
-            w00 = np.float64((one - ay) * (one - ax))
-            w01 = np.float64((one - ay) * ax)
-            w10 = np.float64(ay * (one - ax))
-            w11 = np.float64(ay * ax)
-            d = ((padded[y0, x0] * w00 + padded[y0, x0 + 1] * w01) + padded[y0 + 1, x0] * w10) + padded[
-                y0 + 1, x0 + 1
-            ] * w11
+            maps[y, x, 0] = min(max(sx, zero), wmax)
+            maps[y, x, 1] = min(max(sy, zero), hmax)
+
+
+@numba.jit(**_JIT)
+def disparity_kernel(shifted, fb_steps, eps, inv8, disp8):  # pragma: no cover - jitted
+    """Step 2: ``disp8`` (H, W) integer ``round(fb * steps / (depth + eps))`` from the
+    resampled (H, W) float64 depth, -1 where the depth is 0 or the disparity reaches the
+    invalid marker (``disp8``'s dtype must hold every value below ``inv8``)."""
+    h, w = disp8.shape
+    for y in range(h):
+        for x in range(w):
+            d = shifted[y, x]
             q = np.rint(fb_steps / (d + eps))
             disp8[y, x] = q if (q < inv8 and d > 0.0) else -1
 
