@@ -62,7 +62,8 @@ class Demo:
         self.out = ROOT / cfg.out
         self.done_dir = self.out / ".done"
         self.done_dir.mkdir(parents=True, exist_ok=True)
-        self.times: dict[str, float] = {}
+        self.times: dict[str, float] = {}  # stage -> seconds, whichever run did it
+        self.reused: set[str] = set()  # stages finished by an earlier run
         self.env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE"),
                     "PYTHONUNBUFFERED": "1"}
 
@@ -80,6 +81,7 @@ class Demo:
         if marker.exists():
             print(f"[demo] {name}: done earlier, skipped ({marker.relative_to(ROOT)})", flush=True)
             self.times[name] = json.loads(marker.read_text()).get("seconds", 0.0)
+            self.reused.add(name)
             return
         t0 = time.perf_counter()
         print(f"\n[demo] ==== stage {name} ====", flush=True)
@@ -160,14 +162,12 @@ class Demo:
     def report(self) -> None:
         from scripts.demo_report import write_report
 
-        path = write_report(self.out, self.bundle, self.dataset, self.times)
+        path = write_report(self.out, self.bundle, self.dataset, self.times, self.reused)
         print(f"\n[demo] report: {path.relative_to(ROOT)}", flush=True)
 
     def all(self) -> None:
-        t0 = time.perf_counter()
         for name in ("data", "train", "predict", "evaluate", "export", "recon", "grasp"):
             self.stage(name, getattr(self, name))
-        self.times["total"] = time.perf_counter() - t0
         self.report()
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from data.atomic import write_text_atomic
+
 
 def _rel(p: Path, out: Path) -> str:
     return str(p.relative_to(out))
@@ -84,13 +86,105 @@ def grasp_pictures(out: Path, dest_dir: Path, limit: int = 8) -> list[tuple[Path
     return made
 
 
-def write_report(out: Path, bundle: Path, dataset: Path, times: dict[str, float]) -> Path:
+def stage_table(times: dict[str, float], reused: set[str] | frozenset[str] = frozenset()) -> list[str]:
+    """Markdown rows of the stage times (s); stages finished by an earlier run say so, and
+    the total is the sum over the stages, whichever run did them."""
+    md = ["| stage | seconds |", "|---|---:|"]
+    md += [f"| {k} | {v:.0f}{' (earlier run)' if k in reused else ''} |" for k, v in times.items()]
+    md += [f"| **total** | **{sum(times.values()):.0f}** |"]
+    return md
+
+
+def _csv_rows(path: Path) -> dict[str, dict[str, float]]:
+    """``{iou_mode: {metric: value}}`` from a ``posenet evaluate`` summary.csv."""
+    lines = [line.split(",") for line in path.read_text().splitlines() if line.strip()]
+    header = lines[0][1:]
+    return {row[0]: dict(zip(header, map(float, row[1:]), strict=True)) for row in lines[1:]}
+
+
+def at_a_glance(out: Path) -> list[str]:
+    """Headline figures of the run, one bullet each ("missing" where a stage left nothing)."""
+    md = []
+    for kind, title in (("pred", "predicted segmentation"), ("gtseg", "GT segmentation")):
+        path = out / "eval" / kind / "summary.csv"
+        if path.is_file():
+            rows = _csv_rows(path)
+            parts = [f"{mode} IoU50 {r['iou50'] * 100:.1f} %, 10°5cm {r['10deg5cm'] * 100:.1f} %" for mode, r in rows.items()]
+            md.append(f"- Pose mAP, {title}: " + "; ".join(parts))
+        else:
+            md.append(f"- Pose mAP, {title}: missing")
+    rs = out / "recon" / "summary.json"
+    if rs.is_file():
+        summ = json.loads(rs.read_text())["summary"]
+        cd = summ.get("scene_chamfer_mm_mean")
+        md.append(
+            f"- Twins: {summ['scenes']} scenes, scene Chamfer {cd:.1f} mm (mean), "
+            f"{summ['unstable_scenes']} of {summ['simulated_scenes']} simulated twins unstable"
+            if cd is not None
+            else f"- Twins: {summ['scenes']} scenes (no ground truth to compare with)"
+        )
+    else:
+        md.append("- Twins: missing")
+    gs = out / "grasp" / "summary.json"
+    if gs.is_file():
+        g = json.loads(gs.read_text())
+        md.append(f"- Grasps through the twin, judged in the original scene: {g['n_success']} of {g['n_attempts']}")
+    else:
+        md.append("- Grasps: missing")
+    return md
+
+
+def embedded(markdown: str, levels: int = 2) -> str:
+    """``markdown`` with its headings moved ``levels`` down, to sit inside a report section."""
+    return "\n".join("#" * levels + line if line.startswith("#") else line for line in markdown.splitlines())
+
+
+def _mm(v: float | None) -> str:
+    return "–" if v is None else f"{v:.1f}"
+
+
+def recon_tables(summary: dict) -> list[str]:
+    """Markdown of a ``python -m recon`` summary.json: the totals, a row per scene and a row
+    per original object (the twin object matched to it and their Chamfer distance, mm)."""
+    s = summary["summary"]
+    md = [
+        f"{s['scenes']} scenes; scene Chamfer mean {_mm(s.get('scene_chamfer_mm_mean'))} mm, "
+        f"median {_mm(s.get('scene_chamfer_mm_median'))} mm ({s.get('chamfer', 'mm')}); "
+        f"unstable twins {s['unstable_scenes']} of {s['simulated_scenes']} simulated; "
+        f"empty twins {s['empty_twins']}; failed scenes {s['failed_scenes']}.",
+        "",
+        "| scene | objects (original) | objects (twin) | scene CD mm | unstable | seconds |",
+        "|---|---:|---:|---:|---|---:|",
+    ]
+    for sc in summary["scenes"]:
+        md.append(
+            f"| {sc['scene_id']} | {sc.get('objects_original', '–')} | {sc.get('objects', '–')} "
+            f"| {_mm(sc.get('scene_chamfer_mm'))} | {'yes' if sc.get('unstable') else 'no'} "
+            f"| {sc.get('seconds', 0.0):.1f} |"
+        )
+    md += ["", "| scene | object | category | model | twin model | twin category | CD mm |",
+           "|---|---:|---|---|---|---|---:|"]
+    for sc in summary["scenes"]:
+        for o in sc.get("per_object", []):
+            md.append(
+                f"| {sc['scene_id']} | {o['instance_id']} | {o['category']} | {o['model_id']} "
+                f"| {o.get('twin_model_id') or '(none)'} | {o.get('twin_category') or '–'} | {_mm(o.get('chamfer_mm'))} |"
+            )
+    return md
+
+
+def write_report(
+    out: Path, bundle: Path, dataset: Path, times: dict[str, float], reused: set[str] | frozenset[str] = frozenset()
+) -> Path:
     """Assemble ``<out>/REPORT.md``; missing pieces are reported as missing, not hidden."""
     pics = out / "report"
     pics.mkdir(parents=True, exist_ok=True)
     md = ["# Demo report", "", "The whole chain on the embedded procedural default (`make demo`).", ""]
-    md += ["## Stage times", "", "| stage | seconds |", "|---|---:|"]
-    md += [f"| {k} | {v:.0f} |" for k, v in times.items()]
+    md += ["## At a glance", "", *at_a_glance(out), "",
+           "These come from a few minutes of training on a few hundred frames: they show that "
+           "every stage runs and feeds the next, not what the method achieves. "
+           "`benchmarks/BENCHMARKS.md` has the measured figures of longer runs.", ""]
+    md += ["## Stage times", "", *stage_table(times, reused)]
     n_frames = {s: len(list((dataset / s).rglob("*_meta.json"))) for s in ("train", "test")}
     md += ["", "## Dataset", "", f"- frames: {n_frames['train']} train, {n_frames['test']} test "
            f"(`{_rel(dataset, out)}`, NOCS layout with SimKinect depth)", ""]
@@ -102,16 +196,15 @@ def write_report(out: Path, bundle: Path, dataset: Path, times: dict[str, float]
     for kind, title in (("pred", "predicted segmentation"), ("gtseg", "ground-truth segmentation (GTseg)")):
         summary = out / "eval" / kind / "summary.md"
         md += [f"## Pose mAP, {title}", ""]
-        md += [summary.read_text(), ""] if summary.exists() else ["(missing)", ""]
+        md += [embedded(summary.read_text()), ""] if summary.exists() else ["(missing)", ""]
     md += ["## Reconstruction (top-down view, FFB6D-8OBB detections + CAD matching)", ""]
     rs = out / "recon" / "summary.json"
-    if rs.exists():
-        md += ["```json", json.dumps(json.loads(rs.read_text()), indent=1)[:4000], "```", ""]
+    md += [*recon_tables(json.loads(rs.read_text())), ""] if rs.exists() else ["(missing)", ""]
     for png in sorted((out / "recon").glob("*.png")):
         md += [f"![original (left) and twin (right)]({_rel(png, out)})", ""]
     md += ["## Grasps with the reconstructed twin and trajectory transfer", ""]
     gs = out / "grasp" / "summary.md"
-    md += [gs.read_text(), ""] if gs.exists() else ["(missing)", ""]
+    md += [embedded(gs.read_text()), ""] if gs.exists() else ["(missing)", ""]
     try:
         shots = grasp_pictures(out, pics)
         if shots:
@@ -121,5 +214,5 @@ def write_report(out: Path, bundle: Path, dataset: Path, times: dict[str, float]
     except Exception as e:  # the report must still be written
         md += [f"(grasp pictures failed: {e})", ""]
     path = out / "REPORT.md"
-    path.write_text("\n".join(md))
+    write_text_atomic(path, "\n".join(md))
     return path
