@@ -121,6 +121,7 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
         rng.standard_normal((HEIGHT, WIDTH, 2))
         rng.standard_normal((HEIGHT, WIDTH))
 
+    alone = measure(lambda: add_kinect_noise(depth, rng), repeats)
     drawn_numpy = measure(numpy_draws, repeats)
     drawn = measure(lambda: standard_normal(rng, 3 * HEIGHT * WIDTH), repeats)
     clean = checked_depth(depth)
@@ -161,7 +162,8 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
         "",
         "| what | CPU ms / frame (median) | wall ms (median) | wall ms (min) | frames |",
         "| --- | ---: | ---: | ---: | ---: |",
-        row("`add_kinect_noise` (fast: numba kernels), `default_rng` (PCG64)", fast),
+        row("`add_kinect_noise` (fast: numba kernels), `default_rng` (PCG64), between reference frames", fast),
+        row("the same, timed alone (caches and allocator warm)", alone),
         row("of which: the mandated draws, 3 x H x W float64 normals, compiled PCG64 + ziggurat", drawn),
         row("of which: the model on pre-drawn noise", model),
         row("the same draws by numpy's `Generator.standard_normal` (identical numbers)", drawn_numpy),
@@ -175,6 +177,8 @@ def run(repeats: int, reference_frames: int, torch_batch: int) -> str:
         f"Speed-up fast vs reference: **{speedup_cpu:.0f}x** in CPU time, {speedup_wall:.0f}x in wall time. "
         f"Targets: <= 16 ms per frame ({'met' if fast.cpu_median <= 16 else 'not met'} in CPU time: "
         f"{fast.cpu_median:.1f} ms), >= 100x ({'met' if speedup_cpu >= 100 else 'not met'}). "
+        "The speed-up and the targets use the first row (fast frames timed in blocks between the "
+        "reference frames, so that both see the same load); the second times them on their own. "
         "The thesis: 16 ms per frame with CUDA, about 2 s for the original sequential code. "
         "The draws are fixed by the bit-exact interface (numpy's float64 ziggurat normals); "
         "`data.simkinect.normals` computes the same numbers from the same PCG64 state, compiled, "
