@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
 
     cfg = yaml.safe_load(args.config.read_text())
     out = Path(args.out or cfg["trainer"]["default_root_dir"])
-    ckpt_dir = Path(cfg["checkpoint"]["dirpath"])
+    ckpt_dir = out / "checkpoints" if args.out else Path(cfg["checkpoint"]["dirpath"])
     data = cfg["data"]
     for key in ("train_root", "test_root"):
         if not (REPO / data[key]).exists():
@@ -84,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
             return 2
     py = [sys.executable, "-m", "posenet"]
     cfg_arg = ["--config", str(args.config)]
+    if args.out:  # everything the run writes goes under --out, never over the config's run
+        cfg_arg += ["--trainer.default_root_dir", str(out), "--trainer.logger.init_args.save_dir", str(out),
+                    "--checkpoint.dirpath", str(ckpt_dir), "--results.output_dir", str(out / "predictions")]
     log = out / "train_tiny.log"
     fit_s = None
     if not args.skip_fit:
