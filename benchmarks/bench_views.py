@@ -60,7 +60,9 @@ def view_of(path: Path) -> int:
 
 def matched_errors(frames) -> dict[str, np.ndarray]:
     """Per ground-truth object: errors of its best-IoU same-class prediction (NaN if none)."""
-    rows: dict[str, list[float]] = {k: [] for k in ("rot", "trans", "scale", "iou_exact", "iou_nocs")}
+    rows: dict[str, list[float]] = {
+        k: [] for k in ("rot", "trans", "scale", "iou_exact", "iou_nocs", "elevation", "up_err", "up_tilt")
+    }
     for f in frames:
         sym = symmetric_mask(f.gt_class_ids, f.gt_handle_visibility if f.gt_handle_visibility is not None
                              else np.ones(f.num_gt, bool))
@@ -91,7 +93,25 @@ def matched_errors(frames) -> dict[str, np.ndarray]:
             rows["scale"].append(float(err.scale_err[0]))
             rows["iou_exact"].append(float(exact[best]))
             rows["iou_nocs"].append(float(nocs))
+            up_gt, up_pred = _unit(f.gt_RTs[g][:3, 1]), _unit(f.pred_RTs[p][:3, 1])
+            rows["elevation"].append(float(np.degrees(np.arcsin(np.clip(-up_gt[2], -1, 1)))))
+            rows["up_err"].append(float(np.degrees(np.arccos(np.clip(up_gt @ up_pred, -1, 1)))))
+            rows["up_tilt"].append(
+                float(np.degrees(np.arcsin(np.clip(-up_pred[1], -1, 1)) - np.arcsin(np.clip(-up_gt[1], -1, 1))))
+            )
     return {k: np.asarray(v, float) for k, v in rows.items()}
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return np.asarray(v, float) / np.linalg.norm(v)
+
+
+def up_axis_row(e: dict[str, np.ndarray]) -> tuple[float, float, float]:
+    """Medians over the matched objects (degrees): the camera's elevation above the table
+    (90 = looking straight down), the angle between the predicted and true up axes (object
+    canonical y), and how far the prediction leans toward the top of the image (camera -y)
+    more than the truth does."""
+    return (float(np.nanmedian(e["elevation"])), float(np.nanmedian(e["up_err"])), float(np.nanmedian(e["up_tilt"])))
 
 
 def figure_row(e: dict[str, np.ndarray]) -> tuple[float, ...]:
@@ -150,13 +170,25 @@ def run(results: Path) -> str:
         "",
         "Per view (predicted segmentation; views are ordered ring by ring, view 0 the top-down one):",
         "",
-        "| view | frames | " + " | ".join(COLUMNS) + " |",
-        "|---:|---:|" + "---:|" * len(COLUMNS),
+        "| view | frames | " + " | ".join(COLUMNS) + " | elevation (°) | up-axis err (°) | up leans to image top (°) |",
+        "|---:|---:|" + "---:|" * (len(COLUMNS) + 3),
     ]
     for v in sorted({view_of(p) for p in files}):
         paths = [p for p in files if view_of(p) == v]
-        row = figure_row(matched_errors([f for p in paths for f in by_file[p]]))
-        lines.append(f"| {v} | {len(paths)} | " + " | ".join(f"{x:.3f}" for x in row) + " |")
+        e = matched_errors([f for p in paths for f in by_file[p]])
+        lines.append(f"| {v} | {len(paths)} | " + " | ".join(f"{x:.3f}" for x in figure_row(e)) + " | "
+                     + " | ".join(f"{x:.1f}" for x in up_axis_row(e)) + " |")
+    lines += [
+        "",
+        "The last three columns are medians over the matched objects: the camera's elevation above the "
+        "table (90° = straight down), the angle between the predicted and the true up axis (canonical y; "
+        "defined for every class), and how much more the predicted up axis leans toward the top of the "
+        "image than the true one. The predicted up axis is pulled toward the one of the middle of the "
+        "elevation range (where the lean is about 0): it leans toward the image top in the high views and "
+        "away from it in the low ones, and near the top-down view that lean is the whole error. That is "
+        "what a network regressing toward its average training view does, and what the reconstruction's "
+        "physical refinement undoes by setting objects upright on the table.",
+    ]
     lines += [
         "",
         "Setup differences: the thesis's network is the full FFB6D-8OBB trained on its SAPIEN dataset "

@@ -1,0 +1,36 @@
+"""bench_views' up-axis columns: the camera elevation, the up-axis error and its lean."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from benchmarks.bench_views import matched_errors, up_axis_row
+from data.conventions import make_sRT, rot_x
+from posenet.metrics.results_io import FrameResult
+
+
+def _frame(gt_R: np.ndarray, pred_R: np.ndarray) -> FrameResult:
+    t = [0.0, 0.0, 0.8]
+    return FrameResult(
+        gt_class_ids=np.array([4]),
+        gt_RTs=make_sRT(gt_R, t, 0.2)[None],
+        gt_scales=np.array([[0.5, 0.7, 0.5]]),
+        pred_class_ids=np.array([4]),
+        pred_scores=np.array([0.9]),
+        pred_RTs=make_sRT(pred_R, t, 0.2)[None],
+        pred_scales=np.array([[0.5, 0.7, 0.5]]),
+    )
+
+
+@pytest.mark.parametrize("lean_deg", [10.0, -6.0])
+def test_lean_toward_the_image_top_seen_from_above(lean_deg):
+    """Seen from straight above (canonical y toward the camera, -z), a prediction whose up
+    axis is turned toward camera -y by ``lean`` reads elevation 90 and error |lean|."""
+    looking_down = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # canonical y -> camera -z
+    lean = np.radians(lean_deg)
+    e = matched_errors([_frame(looking_down, rot_x(-lean) @ looking_down)])  # -x rotation: toward -y
+    elevation, err, tilt = up_axis_row(e)
+    assert elevation == pytest.approx(90.0)
+    assert err == pytest.approx(abs(lean_deg), abs=1e-6)
+    assert tilt == pytest.approx(lean_deg, abs=1e-6)
