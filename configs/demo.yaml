@@ -8,3 +8,4 @@ grasp_config: configs/grasp/default.yaml
 train_minutes: 10                          # wall-clock training budget on a 2-core CPU
 train_epochs: 30
 grasp_scenes: 1                            # test scenes whose every object is grasped via its twin
+baseline: true                             # the same grasps via the plane-based twin on GT segmentation

@@ -9,7 +9,9 @@ Stages (each one a command a user can also run by hand; the exact commands are p
 5. export    a self-contained inference bundle                      (python -m posenet export)
 6. recon     twins of the test scenes from the top-down view        (python -m recon)
 7. grasp     every object of one test scene via its twin, trajectory transfer (python -m grasp benchmark)
-8. report    outputs/demo/REPORT.md with the tables and pictures
+8. baseline  the same grasps via the plane-based baseline twin on GT segmentation (thesis 3.2.1),
+             for comparison: it separates what the short-trained network costs from the rest
+9. report    outputs/demo/REPORT.md with the tables and pictures
 
 Rerunning skips finished stages (each leaves a marker under ``<out>/.done/``); an
 interrupted stage resumes where its command resumes (generation, training from
@@ -45,6 +47,7 @@ class DemoConfig:
     train_minutes: float = 10.0
     train_epochs: int = 30
     grasp_scenes: int = 1
+    baseline: bool = True
     overrides: dict = field(default_factory=dict)
 
     @classmethod
@@ -145,7 +148,8 @@ class Demo:
                                   "--config", self.cfg.recon_config, "--views", "top-down", "--out",
                                   str(self.out / "recon")))
 
-    def grasp(self) -> None:
+    def grasp_scene_dir(self) -> Path:
+        """``<out>/grasp_scenes``: links to the scene specs of the first ``grasp_scenes`` test scenes."""
         scenes = sorted((self.dataset / "test").glob("*/scene.json"))[: self.cfg.grasp_scenes]
         if not scenes:
             raise RuntimeError(f"no test scenes under {self.dataset / 'test'}")
@@ -155,9 +159,22 @@ class Demo:
             link = scene_dir / f"{s.parent.name}.json"
             if not link.exists():
                 link.symlink_to(s.resolve())
-        self.run("grasp", self.py("grasp", "benchmark", "--config", self.cfg.grasp_config, "--method", "recon",
-                                  "--scenes", str(scene_dir), "--twins", str(self.out / "recon"),
-                                  "--out", str(self.out / "grasp"), "--save-trajectories"))
+        return scene_dir
+
+    def grasp_via(self, name: str, twins: Path, out: Path, *extra: str) -> None:
+        self.run(name, self.py("grasp", "benchmark", "--config", self.cfg.grasp_config, "--method", "recon",
+                               "--scenes", str(self.grasp_scene_dir()), "--twins", str(twins),
+                               "--out", str(out), *extra))
+
+    def grasp(self) -> None:
+        self.grasp_via("grasp", self.out / "recon", self.out / "grasp", "--save-trajectories")
+
+    def baseline(self) -> None:
+        twins = self.out / "baseline" / "recon"
+        self.run("baseline recon", self.py("recon", "--frames", str(self.dataset / "test"), "--oracle",
+                                           "--method", "planes", "--no-refine", "--config", self.cfg.recon_config,
+                                           "--views", "top-down", "--out", str(twins)))
+        self.grasp_via("baseline grasp", twins, self.out / "baseline" / "grasp")
 
     def report(self) -> None:
         from scripts.demo_report import write_report
@@ -166,7 +183,10 @@ class Demo:
         print(f"\n[demo] report: {path.relative_to(ROOT)}", flush=True)
 
     def all(self) -> None:
-        for name in ("data", "train", "predict", "evaluate", "export", "recon", "grasp"):
+        stages = ["data", "train", "predict", "evaluate", "export", "recon", "grasp"]
+        if self.cfg.baseline:
+            stages.append("baseline")
+        for name in stages:
             self.stage(name, getattr(self, name))
         self.report()
 

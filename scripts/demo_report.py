@@ -131,6 +131,13 @@ def at_a_glance(out: Path) -> list[str]:
         md.append(f"- Grasps through the twin, judged in the original scene: {g['n_success']} of {g['n_attempts']}")
     else:
         md.append("- Grasps: missing")
+    base = out / "baseline" / "grasp" / "summary.json"
+    if base.is_file():  # the demo's optional comparison stage
+        b = json.loads(base.read_text())
+        md.append(
+            f"- For comparison, the same grasps through the plane-based baseline twin (ground-truth "
+            f"segmentation, no network): {b['n_success']} of {b['n_attempts']}"
+        )
     return md
 
 
@@ -213,6 +220,17 @@ def write_report(
         md += [f"![{caption}]({_rel(p, out)})\n" for p, caption in shots]
     except Exception as e:  # the report must still be written
         md += [f"(grasp pictures failed: {e})", ""]
+    baseline = out / "baseline" / "grasp" / "summary.md"
+    if baseline.exists():
+        md += [
+            "## For comparison: grasps through the plane-based baseline twin",
+            "",
+            "The thesis's baseline (3.2.1): twins fitted to planes of the ground-truth segmentation, no "
+            "network. Same scenes, grasp config and trajectory transfer as above.",
+            "",
+            embedded(baseline.read_text()),
+            "",
+        ]
     path = out / "REPORT.md"
     write_text_atomic(path, "\n".join(md))
     return path

@@ -65,6 +65,11 @@ def test_headlines_read_each_stage_and_name_what_is_missing(tmp_path: Path):
     assert lines[1] == "- Pose mAP, GT segmentation: missing"
     assert lines[2].startswith("- Twins: 1 scenes, scene Chamfer 12.3 mm")
     assert lines[3] == "- Grasps: missing"
+    assert len(lines) == 4  # no baseline stage ran: no line for it
+
+    (tmp_path / "baseline" / "grasp").mkdir(parents=True)
+    (tmp_path / "baseline" / "grasp" / "summary.json").write_text(json.dumps({"n_success": 5, "n_attempts": 7}))
+    assert at_a_glance(tmp_path)[4].endswith("(ground-truth segmentation, no network): 5 of 7")
 
 
 def test_embedded_headings_go_down_two_levels():
