@@ -9,6 +9,7 @@ the hold.
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 
@@ -97,9 +98,9 @@ def stage_table(times: dict[str, float], reused: set[str] | frozenset[str] = fro
 
 def _csv_rows(path: Path) -> dict[str, dict[str, float]]:
     """``{iou_mode: {metric: value}}`` from a ``posenet evaluate`` summary.csv."""
-    lines = [line.split(",") for line in path.read_text().splitlines() if line.strip()]
-    header = lines[0][1:]
-    return {row[0]: dict(zip(header, map(float, row[1:]), strict=True)) for row in lines[1:]}
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    return {r.pop("iou_mode"): {k: float(v) for k, v in r.items()} for r in rows}
 
 
 def at_a_glance(out: Path) -> list[str]:
