@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from data.atomic import write_text_atomic
+from data.conventions import CATEGORY_NAMES, MUG_CLASS_ID
 from posenet.metrics import (
     compute_pose_map_modes,
     iou_3d_batch,
@@ -61,16 +62,20 @@ def view_of(path: Path) -> int:
 def matched_errors(frames) -> dict[str, np.ndarray]:
     """Per ground-truth object: errors of its best-IoU same-class prediction (NaN if none)."""
     rows: dict[str, list[float]] = {
-        k: [] for k in ("rot", "trans", "scale", "iou_exact", "iou_nocs", "elevation", "up_err", "up_tilt")
+        k: []
+        for k in ("class_id", "handle_visible", "rot", "trans", "scale", "iou_exact", "iou_nocs", "elevation",
+                  "up_err", "up_tilt", "yaw_err", "width_ratio")
     }
     for f in frames:
         sym = symmetric_mask(f.gt_class_ids, f.gt_handle_visibility if f.gt_handle_visibility is not None
                              else np.ones(f.num_gt, bool))
         for g in range(f.num_gt):
+            hv = True if f.gt_handle_visibility is None else bool(f.gt_handle_visibility[g])
+            rows["class_id"].append(float(f.gt_class_ids[g]))
+            rows["handle_visible"].append(float(hv))
             cand = np.flatnonzero(f.pred_class_ids == f.gt_class_ids[g])
             if cand.size == 0:
-                for v in rows.values():
-                    v.append(np.nan)
+                _unmatched(rows)
                 continue
             n = cand.size
             gt_rt = np.repeat(f.gt_RTs[g][None], n, 0)
@@ -79,13 +84,11 @@ def matched_errors(frames) -> dict[str, np.ndarray]:
                                  symmetric=bool(sym[g]))
             best = int(np.argmax(exact))
             if exact[best] <= 0.0:
-                for v in rows.values():
-                    v.append(np.nan)
+                _unmatched(rows)
                 continue
             p = cand[best]
             nocs = iou_3d_batch(f.pred_RTs[p][None], f.pred_scales[p][None], gt_rt[:1], gt_s[:1], mode="nocs",
                                 symmetric=bool(sym[g]))[0]
-            hv = True if f.gt_handle_visibility is None else bool(f.gt_handle_visibility[g])
             err = pose_errors_batch(f.pred_RTs[p][None], f.gt_RTs[g][None], f.gt_class_ids[g:g + 1], hv,
                                     scales_pred=f.pred_scales[p][None], scales_gt=f.gt_scales[g][None])
             rows["rot"].append(float(err.rot_deg[0]))
@@ -99,7 +102,40 @@ def matched_errors(frames) -> dict[str, np.ndarray]:
             rows["up_tilt"].append(
                 float(np.degrees(np.arcsin(np.clip(-up_pred[1], -1, 1)) - np.arcsin(np.clip(-up_gt[1], -1, 1))))
             )
+            # Yaw: the predicted x axis (a mug's handle) about the true up axis, off the true x.
+            x_gt, x_pred = _unit(f.gt_RTs[g][:3, 0]), f.pred_RTs[p][:3, 0]
+            x_pred = _unit(x_pred - (x_pred @ up_gt) * up_gt)
+            rows["yaw_err"].append(float(np.degrees(np.arctan2(np.cross(x_gt, x_pred) @ up_gt, x_gt @ x_pred))))
+            ext_gt = f.gt_scales[g] * np.cbrt(np.linalg.det(f.gt_RTs[g][:3, :3]))
+            ext_pred = f.pred_scales[p] * np.cbrt(np.linalg.det(f.pred_RTs[p][:3, :3]))
+            rows["width_ratio"].append(float((ext_pred[0] + ext_pred[2]) / (ext_gt[0] + ext_gt[2])))
     return {k: np.asarray(v, float) for k, v in rows.items()}
+
+
+def _unmatched(rows: dict[str, list[float]]) -> None:
+    """NaN for every error of a ground-truth object without a matching prediction."""
+    for k, v in rows.items():
+        if k not in ("class_id", "handle_visible"):
+            v.append(np.nan)
+
+
+def per_class_lines(e: dict[str, np.ndarray]) -> list[str]:
+    """Markdown rows per class: matched objects, the median predicted / true width (x and z
+    extents), and for mugs with a visible handle the median |yaw error| (the handle's
+    direction about the up axis) and the fraction within 10 degrees."""
+    lines = ["| class | GT objects | matched | width pred / true (median) | handle yaw err (°, median) "
+             "| handle within 10° |", "|---|---:|---:|---:|---:|---:|"]
+    for cid in sorted({int(c) for c in e["class_id"]}):
+        sel = e["class_id"] == cid
+        matched = sel & ~np.isnan(e["rot"])
+        yaw = "–", "–"
+        if cid == MUG_CLASS_ID:
+            handle = np.abs(e["yaw_err"][matched & (e["handle_visible"] > 0)])
+            if handle.size:
+                yaw = f"{np.median(handle):.1f}", f"{np.mean(handle < 10):.2f}"
+        width = f"{np.median(e['width_ratio'][matched]):.2f}" if matched.any() else "–"
+        lines.append(f"| {CATEGORY_NAMES[cid]} | {int(sel.sum())} | {int(matched.sum())} | {width} | {yaw[0]} | {yaw[1]} |")
+    return lines
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -143,10 +179,10 @@ def run(results: Path) -> str:
         "| views | frames | GT objects | unmatched | " + " | ".join(COLUMNS) + " |",
         "|---|---:|---:|---:|" + "---:|" * len(COLUMNS),
     ]
-    maps = {}
+    maps, errors = {}, {}
     for name, paths in sets.items():
         frames = [f for p in paths for f in by_file[p]]
-        e = matched_errors(frames)
+        e = errors[name] = matched_errors(frames)
         row = figure_row(e)
         n_gt = int(e["rot"].size)
         lines.append(f"| {name} (ours) | {len(paths)} | {n_gt} | {int(np.isnan(e['rot']).sum())} | "
@@ -188,6 +224,14 @@ def run(results: Path) -> str:
         "away from it in the low ones, and near the top-down view that lean is the whole error. That is "
         "what a network regressing toward its average training view does, and what the reconstruction's "
         "physical refinement undoes by setting objects upright on the table.",
+    ]
+    lines += [
+        "",
+        "Per class, all views: how wide the predicted boxes are against the true ones, and whether a mug's "
+        "handle direction is found (the yaw about the up axis, which the 5° tests need for a mug whose handle "
+        "shows):",
+        "",
+        *per_class_lines(errors["all views"]),
     ]
     lines += [
         "",

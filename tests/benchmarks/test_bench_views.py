@@ -34,3 +34,27 @@ def test_lean_toward_the_image_top_seen_from_above(lean_deg):
     assert elevation == pytest.approx(90.0)
     assert err == pytest.approx(abs(lean_deg), abs=1e-6)
     assert tilt == pytest.approx(lean_deg, abs=1e-6)
+
+
+def test_mug_handle_yaw_and_box_width_per_class():
+    """A mug predicted with its handle turned 90 degrees about the up axis and boxes half as
+    wide: the per-class table reads yaw 90 and width 0.5."""
+    from benchmarks.bench_views import per_class_lines
+    from data.conventions import rot_y
+
+    upright = np.eye(3)
+    t = [0.0, 0.0, 0.8]
+    frame = FrameResult(
+        gt_class_ids=np.array([6]),
+        gt_RTs=make_sRT(upright, t, 0.2)[None],
+        gt_scales=np.array([[0.6, 0.5, 0.6]]),
+        gt_handle_visibility=np.array([True]),
+        pred_class_ids=np.array([6]),
+        pred_scores=np.array([0.9]),
+        pred_RTs=make_sRT(rot_y(np.pi / 2), t, 0.2)[None],
+        pred_scales=np.array([[0.3, 0.5, 0.3]]),
+    )
+    e = matched_errors([frame])
+    assert abs(e["yaw_err"][0]) == pytest.approx(90.0)
+    assert e["width_ratio"][0] == pytest.approx(0.5)
+    assert per_class_lines(e)[2] == "| mug | 1 | 1 | 0.50 | 90.0 | 0.00 |"
