@@ -40,7 +40,7 @@ from data.sampling import InputConfig, prepare_inputs
 from posenet.detection import Detection
 from posenet.export import bundle_configs, bundle_from_checkpoint, check_bundle, read_torch_file
 from posenet.network import FFB6D, FFB6DConfig
-from posenet.voting import VotedInstance, VotingConfig, vote_poses
+from posenet.voting import DroppedInstance, VotedInstance, VotingConfig, vote_poses
 
 NETWORK_KEYS = ("rgb", "xyz_map", "cloud", "choose")
 MIN_DENSE_RADIUS = 0.005
@@ -129,17 +129,24 @@ class Predictor:
 
     # ------------------------------------------------------------------ inference
 
-    def prepare(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: np.ndarray, seed: int | None = None) -> dict[str, np.ndarray]:
-        """The network inputs of one image (:func:`data.sampling.prepare_inputs`, seeded)."""
+    def prepare(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: np.ndarray, seed: int | None = None,
+                label_maps: tuple[np.ndarray, ...] = ()) -> dict[str, np.ndarray]:
+        """The network inputs of one image (:func:`data.sampling.prepare_inputs`, seeded).
+
+        ``label_maps`` (e.g. the ground-truth instance mask) come back sampled at the points
+        as ``label_maps``; they do not change the sample.
+        """
         rng = np.random.default_rng(self.seed if seed is None else seed)
-        return prepare_inputs(rgb, depth, intrinsics, self.inputs, rng)
+        return prepare_inputs(rgb, depth, intrinsics, self.inputs, rng, label_maps=label_maps)
 
     @torch.inference_mode()
-    def infer(self, prepared: Sequence[Mapping[str, np.ndarray]]) -> tuple[dict[str, torch.Tensor], list[list[VotedInstance]]]:
-        """Network outputs and voted instances of prepared inputs (same image size)."""
+    def infer(self, prepared: Sequence[Mapping[str, np.ndarray]], dropped: list[DroppedInstance] | None = None,
+              ) -> tuple[dict[str, torch.Tensor], list[list[VotedInstance]]]:
+        """Network outputs and voted instances of prepared inputs (same image size); the
+        voting's rejected candidates are appended to ``dropped`` if given."""
         batch = {k: torch.from_numpy(np.stack([p[k] for p in prepared])).to(self.device) for k in NETWORK_KEYS}
         outputs = self.network(batch)
-        return outputs, vote_poses(outputs, batch["cloud"], self.voting)
+        return outputs, vote_poses(outputs, batch["cloud"], self.voting, dropped=dropped)
 
     def predict(self, rgb: np.ndarray, depth: np.ndarray, intrinsics: np.ndarray, *, seed: int | None = None,
                 dense: bool = True) -> list[Detection]:

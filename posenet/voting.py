@@ -142,12 +142,20 @@ class VotedInstance:
 
 @dataclass
 class DroppedInstance:
-    """A candidate that did not become a detection, and why."""
+    """A candidate that did not become a detection, and why.
+
+    ``point_indices`` (its points in the sample's cloud) and ``centre_vote`` (its centre
+    mode; None for a class with too few points, which is never clustered) say which
+    object the candidate came from (:mod:`posenet.diagnostics`); they take no part in
+    comparisons.
+    """
 
     sample: int
     class_id: int
     n_points: int
     reason: str
+    point_indices: np.ndarray | None = field(default=None, compare=False, repr=False)
+    centre_vote: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 # --------------------------------------------------------------------------- mean shift
@@ -415,7 +423,7 @@ def vote_poses(
                     cands.append((c, sel, (xyz[b, sel] - ctr[b, sel]).mean(0)))
             else:
                 if idx.numel() < cfg.min_points:
-                    _drop(dropped, b, c, idx.numel(), "too few points of the class")
+                    _drop(dropped, b, c, idx.numel(), "too few points of the class", idx)
                     continue
                 modes, assign = cluster_centre_votes(votes, cfg)
                 for m in range(modes.shape[0]):
@@ -423,17 +431,22 @@ def vote_poses(
         kept = []
         for c, sel, centre in cands:
             if sel.numel() < cfg.min_points:
-                _drop(dropped, b, c, sel.numel(), f"fewer than min_points={cfg.min_points} points")
+                _drop(dropped, b, c, sel.numel(), f"fewer than min_points={cfg.min_points} points", sel, centre)
             else:
                 kept.append((c, sel, centre))
         results.append(_instances_from_candidates(b, kept, xyz[b], kp[b], conf[b], cfg, dropped))
     return results
 
 
-def _drop(dropped: list[DroppedInstance] | None, b: int, c: int, n: int, reason: str) -> None:
+def _drop(dropped: list[DroppedInstance] | None, b: int, c: int, n: int, reason: str,
+          sel: torch.Tensor | None = None, centre: torch.Tensor | None = None) -> None:
     logger.debug("voting: dropped a class-%d candidate of sample %d (%d points): %s", c, b, n, reason)
     if dropped is not None:
-        dropped.append(DroppedInstance(b, c, int(n), reason))
+        dropped.append(DroppedInstance(
+            b, c, int(n), reason,
+            point_indices=None if sel is None else sel.cpu().numpy().astype(np.int64),
+            centre_vote=None if centre is None else centre.double().cpu().numpy(),
+        ))
 
 
 def _instances_from_candidates(
@@ -493,7 +506,7 @@ def _instances_from_candidates(
     out = []
     for i, (c, sel, centre) in enumerate(cands):
         if not valid_np[i]:
-            _drop(dropped, b, c, sel.numel(), fit.reason[i] or "non-finite score or corners")
+            _drop(dropped, b, c, sel.numel(), fit.reason[i] or "non-finite score or corners", sel, centre)
             continue
         s = float(np.linalg.norm(ext_np[i]))
         sRT = np.eye(4)
