@@ -32,3 +32,47 @@ def recon_scene_dir(tmp_path_factory, small_db, small_scene):
     del renderer
     small_scene.save(folder / "scene.json")
     return folder
+
+
+
+class SurfaceDistance:
+    """Mean symmetric distance (mm) between the visual surfaces of two models, each scaled
+    per canonical axis by its (3,) factor: ``surface.mm(model_a, scale_a, model_b, scale_b)``.
+
+    Exact point-to-mesh distances (trimesh) from 1000 surface samples of each side, so it is
+    independent of the matcher's samples and does not carry their spacing (two sample sets of
+    the same surface read about 1.5 mm apart as a point-to-point Chamfer). Cached per pair.
+
+    ``tolerance_mm``: two rescaled models closer than this are the same shape as far as
+    matching can tell. The procedural beverage cans differ only in neck and base details
+    (0.1-0.6 mm apart once rescaled to one box), so under 3-DoF rescaling which can model
+    wins is not well-posed; distinct bottles, bowls and mugs of the small database are
+    1.3 mm or more apart, so for them this still pins the model down.
+    """
+
+    tolerance_mm = 0.5
+
+    def __init__(self) -> None:
+        self._cache: dict[tuple, float] = {}
+
+    def mm(self, a, scale_a, b, scale_b) -> float:
+        sa, sb = np.asarray(scale_a, dtype=np.float64), np.asarray(scale_b, dtype=np.float64)
+        key = (str(a.path), tuple(np.round(sa, 9)), str(b.path), tuple(np.round(sb, 9)))
+        if key not in self._cache:
+            d = 0.5 * (self._one_way(a, sa, b, sb).mean() + self._one_way(b, sb, a, sa).mean())
+            self._cache[key] = 1000.0 * float(d)
+        return self._cache[key]
+
+    @staticmethod
+    def _one_way(src, src_scale, dst, dst_scale) -> np.ndarray:
+        import trimesh
+
+        mesh = dst.visual_mesh().copy()
+        mesh.apply_transform(np.diag([*dst_scale, 1.0]))
+        return trimesh.proximity.closest_point(mesh, src.surface_points(1000)[0] * src_scale)[1]
+
+
+@pytest.fixture(scope="session")
+def surface():
+    """A shared :class:`SurfaceDistance`."""
+    return SurfaceDistance()

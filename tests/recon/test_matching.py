@@ -82,9 +82,13 @@ def synthetic_detection(model, R, t, stretch, n_points=800, seed=0):
                      instance_id=3, info={"frame_id": "synthetic"})
 
 
+SCORE_MARGIN_M = 2e-4
+"""Scores closer than this (0.2 mm) are a tie: the cans' rescaled shapes differ by less."""
+
+
 @pytest.mark.parametrize("category", ["bottle", "bowl", "can", "mug"])
 @pytest.mark.parametrize("shortlist,distance", [(0, "one-way"), (2, "one-way"), (2, "two-way"), (2, "visible")])
-def test_the_observed_model_wins_and_gets_its_3dof_rescaling(small_db, category, shortlist, distance):
+def test_the_observed_model_wins_and_gets_its_3dof_rescaling(small_db, surface, category, shortlist, distance):
     models = small_db.models(category)
     target = models[1]
     R = rot_x(math.radians(-120)) @ rot_y(0.7)
@@ -95,18 +99,33 @@ def test_the_observed_model_wins_and_gets_its_3dof_rescaling(small_db, category,
     T_world[:3, 3] = [0.0, 0.0, 1.0]
     matcher = ModelMatcher(small_db, "closed", MatchingConfig(shortlist=shortlist, seed=3, distance=distance))
     m = matcher.match(det, T_world)
-    assert m.model.model_id == target.model_id
+    # Which model wins is only well-posed where the rescaled shapes differ: two procedural
+    # cans rescaled to one box are a fraction of a millimetre apart, so the winner may be
+    # another can (and a shortlist may drop the observed one). What must hold: the winner,
+    # rescaled, is the observed surface (for bottles, bowls and mugs only the observed model
+    # is), and it scores no worse than the observed model, which is among the best.
+    assert m.model.category == category
+    gap = surface.mm(m.model, m.placed.mesh_scale, target, stretch)
+    assert gap < surface.tolerance_mm, (m.model.model_id, target.model_id, gap, m.candidates)
+    full = ModelMatcher(small_db, "closed", MatchingConfig(shortlist=0, seed=3, distance=distance)).match(det, T_world)
+    bank_ids = [x.model_id for x in matcher.bank(category).models]  # the order of all_distances
+    true_score = float(full.all_distances[bank_ids.index(target.model_id)])
+    assert true_score <= float(full.all_distances.min()) + SCORE_MARGIN_M, (true_score, full.candidates)
+    assert m.distance_m <= true_score + SCORE_MARGIN_M, (m.candidates, true_score)
     # One-way point-to-plane is exact for the true model; the model-to-observation term of
     # "visible" is point-to-point to 512 observed points (a millimetre-level floor), and
     # "two-way" also counts the unseen back of the model (up to the truncation).
     assert m.distance_m < {"one-way": 1e-3, "visible": 4e-3, "two-way": 1e-2}[distance]
-    np.testing.assert_allclose(m.placed.mesh_scale, stretch, rtol=1e-6)
+    # 3-DoF rescaling: the winner's box becomes the observed box, whichever model it is.
+    np.testing.assert_allclose(m.model.extents * m.placed.mesh_scale, target.extents * stretch, rtol=1e-6)
+    if m.model.model_id == target.model_id:
+        np.testing.assert_allclose(m.placed.mesh_scale, stretch, rtol=1e-6)
     assert math.prod(m.placed.extents_scale) == pytest.approx(1.0)
     np.testing.assert_allclose(m.placed.pose[:3, :3], R, atol=1e-9)
     np.testing.assert_allclose(m.placed.position, t + [0, 0, 1.0], atol=1e-12)
-    assert m.candidates[0] == (target.model_id, m.distance_m)
+    assert m.candidates[0] == (m.model.model_id, m.distance_m)
     prov = m.provenance()
-    assert prov["model_id"] == target.model_id and prov["detection"]["instance_id"] == 3
+    assert prov["model_id"] == m.model.model_id and prov["detection"]["instance_id"] == 3
     assert prov["distance"] == distance and prov["detection"]["n_points"] == len(det.points)
 
 

@@ -31,14 +31,24 @@ def max_penetration(spec, db):
 
 
 @pytest.mark.parametrize("refine", [False, True])
-def test_exact_oracle_in_closed_set_reproduces_the_scene(recon_scene_dir, small_db, refine):
+def test_exact_oracle_in_closed_set_reproduces_the_scene(recon_scene_dir, small_db, surface, refine):
     cfg = ReconConfig(model_set="closed", depth="clean", oracle=OracleConfig(noise=None), refine=refine)
     res = reconstruct_scene(recon_scene_dir, small_db, cfg)
     gt = load_ground_truth(recon_scene_dir)
     m = evaluate_twin(gt, res.spec, small_db)
     assert m.scene.mm < 1.0, [(o["model_id"], o["twin_model_id"], o["chamfer_mm"]) for o in m.objects]
     assert not m.stability.unstable
-    assert [o.model_id for o in res.spec.objects] == [o.model_id for o in gt.objects]
+    # Each object is reproduced: same category, same metric box, and a surface within the
+    # same-shape tolerance of the original's. The model id itself is not asserted: two
+    # procedural cans rescaled to one box are a fraction of a millimetre apart, so another can
+    # may win; for the other categories only the original model is that close.
+    assert [o.instance_id for o in res.spec.objects] == [o.instance_id for o in gt.objects]
+    for o, t in zip(gt.objects, res.spec.objects, strict=True):
+        assert t.category == o.category
+        model, twin_model = small_db.get(o.category, o.model_id), small_db.get(t.category, t.model_id)
+        np.testing.assert_allclose(twin_model.extents * t.mesh_scale, model.extents * o.mesh_scale, atol=1e-4)
+        gap = surface.mm(twin_model, t.mesh_scale, model, o.mesh_scale)
+        assert gap < surface.tolerance_mm, (o.instance_id, o.model_id, t.model_id, gap)
     assert abs(res.plane.top_z - gt.table.top_z) < 1e-3 and res.spec.table.top_z == res.plane.top_z
     if refine:
         assert res.refinement is not None and res.refinement.resolved
