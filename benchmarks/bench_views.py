@@ -28,6 +28,7 @@ import numpy as np
 
 from data.atomic import write_text_atomic
 from data.conventions import CATEGORY_NAMES, MUG_CLASS_ID
+from posenet.diagnostics import best_match, up_axis_error_deg, width_ratio, yaw_error_deg
 from posenet.metrics import (
     compute_pose_map_modes,
     iou_3d_batch,
@@ -73,42 +74,29 @@ def matched_errors(frames) -> dict[str, np.ndarray]:
             hv = True if f.gt_handle_visibility is None else bool(f.gt_handle_visibility[g])
             rows["class_id"].append(float(f.gt_class_ids[g]))
             rows["handle_visible"].append(float(hv))
-            cand = np.flatnonzero(f.pred_class_ids == f.gt_class_ids[g])
-            if cand.size == 0:
+            p, best_iou = best_match(int(f.gt_class_ids[g]), f.gt_RTs[g], f.gt_scales[g], bool(sym[g]),
+                                     f.pred_class_ids, f.pred_RTs, f.pred_scales)
+            if p < 0:
                 _unmatched(rows)
                 continue
-            n = cand.size
-            gt_rt = np.repeat(f.gt_RTs[g][None], n, 0)
-            gt_s = np.repeat(f.gt_scales[g][None], n, 0)
-            exact = iou_3d_batch(f.pred_RTs[cand], f.pred_scales[cand], gt_rt, gt_s, mode="exact",
-                                 symmetric=bool(sym[g]))
-            best = int(np.argmax(exact))
-            if exact[best] <= 0.0:
-                _unmatched(rows)
-                continue
-            p = cand[best]
-            nocs = iou_3d_batch(f.pred_RTs[p][None], f.pred_scales[p][None], gt_rt[:1], gt_s[:1], mode="nocs",
-                                symmetric=bool(sym[g]))[0]
+            nocs = iou_3d_batch(f.pred_RTs[p][None], f.pred_scales[p][None], f.gt_RTs[g][None], f.gt_scales[g][None],
+                                mode="nocs", symmetric=bool(sym[g]))[0]
             err = pose_errors_batch(f.pred_RTs[p][None], f.gt_RTs[g][None], f.gt_class_ids[g:g + 1], hv,
                                     scales_pred=f.pred_scales[p][None], scales_gt=f.gt_scales[g][None])
             rows["rot"].append(float(err.rot_deg[0]))
             rows["trans"].append(float(err.trans_cm[0]))
             rows["scale"].append(float(err.scale_err[0]))
-            rows["iou_exact"].append(float(exact[best]))
+            rows["iou_exact"].append(best_iou)
             rows["iou_nocs"].append(float(nocs))
             up_gt, up_pred = _unit(f.gt_RTs[g][:3, 1]), _unit(f.pred_RTs[p][:3, 1])
             rows["elevation"].append(float(np.degrees(np.arcsin(np.clip(-up_gt[2], -1, 1)))))
-            rows["up_err"].append(float(np.degrees(np.arccos(np.clip(up_gt @ up_pred, -1, 1)))))
+            rows["up_err"].append(up_axis_error_deg(f.pred_RTs[p], f.gt_RTs[g]))
             rows["up_tilt"].append(
                 float(np.degrees(np.arcsin(np.clip(-up_pred[1], -1, 1)) - np.arcsin(np.clip(-up_gt[1], -1, 1))))
             )
             # Yaw: the predicted x axis (a mug's handle) about the true up axis, off the true x.
-            x_gt, x_pred = _unit(f.gt_RTs[g][:3, 0]), f.pred_RTs[p][:3, 0]
-            x_pred = _unit(x_pred - (x_pred @ up_gt) * up_gt)
-            rows["yaw_err"].append(float(np.degrees(np.arctan2(np.cross(x_gt, x_pred) @ up_gt, x_gt @ x_pred))))
-            ext_gt = f.gt_scales[g] * np.cbrt(np.linalg.det(f.gt_RTs[g][:3, :3]))
-            ext_pred = f.pred_scales[p] * np.cbrt(np.linalg.det(f.pred_RTs[p][:3, :3]))
-            rows["width_ratio"].append(float((ext_pred[0] + ext_pred[2]) / (ext_gt[0] + ext_gt[2])))
+            rows["yaw_err"].append(yaw_error_deg(f.pred_RTs[p], f.gt_RTs[g]))
+            rows["width_ratio"].append(width_ratio(f.pred_RTs[p], f.pred_scales[p], f.gt_RTs[g], f.gt_scales[g]))
     return {k: np.asarray(v, float) for k, v in rows.items()}
 
 
