@@ -45,6 +45,7 @@ LONG = [
      ["--bundle", "outputs/posenet/tiny/model.pt", "--frames", "cache/datasets/bench/test", "--sizes", "tiny",
       "--out", "benchmarks/results/posenet_trained.md"]),
     ("views", "benchmarks.bench_views", []),
+    ("failures", "benchmarks.bench_failures", ["--bundle", "outputs/posenet/tiny/model.pt"]),
     ("recon", "benchmarks.bench_recon", ["--study"]),
     ("grasp", "benchmarks.bench_grasp", []),
     ("grasp_oracle_contact_patch", "benchmarks.bench_grasp", ["--success", "oracle", "--cost", "contact_patch"]),
@@ -59,7 +60,7 @@ LONG = [
 ]
 
 ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_trained", "posenet_tiny_result",
-         "views",
+         "views", "failures",
          "recon", "twin_grasp", "twin_grasp_30", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
          "grasp_antipodal_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_antipodal_between_fingers",
          "grasp", "planner"]
