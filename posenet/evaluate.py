@@ -25,7 +25,12 @@ from data.atomic import write_json_atomic, write_text_atomic
 from data.conventions import CATEGORY_IDS
 from posenet.metrics.iou3d import IOU_MODES
 from posenet.metrics.plots import plot_ap_curves
-from posenet.metrics.protocol import IOU_POSE_THRESHOLD, PoseMAPResult, compute_pose_map_modes
+from posenet.metrics.protocol import (
+    IOU_POSE_THRESHOLD,
+    NoGroundTruthError,
+    PoseMAPResult,
+    compute_pose_map_modes,
+)
 from posenet.metrics.results_io import load_results
 from posenet.metrics.tables import class_label, per_class_rows, summary_rows, to_csv, to_markdown
 
@@ -61,11 +66,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Evaluate and write the outputs; returns the process exit code."""
+    """Evaluate and write the outputs; returns the process exit code (2 on any error).
+
+    Results with nothing to evaluate are an error, not a table of "-": a folder without
+    result files, result files without frames, and frames without a ground-truth object of
+    the evaluated classes each exit 2 with a message that names the results given.
+    """
+    where = ", ".join(str(p) for p in args.results)
     try:
         frames = load_results(args.results, trust_pickle=args.trust_pickle)
         if not frames:
-            raise ValueError("no frames in the given result files")
+            raise NoGroundTruthError("the result files hold no frames")
         results = compute_pose_map_modes(
             frames,
             iou_modes=args.iou,
@@ -73,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
             use_matches_for_pose=args.use_matches_for_pose,
             iou_pose_threshold=args.iou_pose_threshold,
         )
+    except NoGroundTruthError as err:
+        print(f"error: nothing to evaluate in {where}: {err}", file=sys.stderr)
+        return 2
     except (ValueError, FileNotFoundError, PermissionError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -5,7 +5,8 @@ Functional core (numpy, float64):
 * :func:`iou_3d`, :func:`iou_3d_batch`: 3D IoU of NOCS boxes, ``mode="exact" | "nocs" | "aabb"``.
 * :func:`pose_errors`, :func:`pose_errors_batch`: rotation (deg), translation (cm), scale error.
 * :func:`match_by_iou`, :func:`match_by_pose`, :func:`average_precision`: the protocol's steps.
-* :func:`compute_pose_map`, :func:`compute_pose_map_modes`: NOCS-protocol AP curves and mAP.
+* :func:`compute_pose_map`, :func:`compute_pose_map_modes`: NOCS-protocol AP curves and mAP
+  (:class:`NoGroundTruthError` when there is nothing to evaluate).
 * :class:`FrameResult`, :func:`load_results`, :func:`write_results_json`: per-image results.
 * :data:`REPORTED_METRICS`, :func:`summary_rows`, :func:`per_class_rows`: the table rows.
 
@@ -21,6 +22,7 @@ from posenet.metrics.protocol import (
     IOU_POSE_THRESHOLD,
     IOU_THRESHOLDS,
     SHIFT_THRESHOLDS,
+    NoGroundTruthError,
     PoseMAPResult,
     compute_pose_map,
     compute_pose_map_modes,
@@ -60,6 +62,7 @@ __all__ = [
     "SHIFT_THRESHOLDS",
     "SYMMETRY_STEPS",
     "FrameResult",
+    "NoGroundTruthError",
     "PoseErrors",
     "PoseMAP",
     "PoseMAPResult",

@@ -175,6 +175,9 @@ class PoseMAP(Metric):
             shift_thresholds=self.shift_thresholds,
             use_matches_for_pose=self.use_matches_for_pose,
             iou_pose_threshold=self.iou_pose_threshold,
+            # A rank, a sanity check or a short validation may see no ground truth: NaN and a
+            # warning there, as torchmetrics does, rather than a crash in the training loop.
+            allow_no_ground_truth=True,
         )
         out: dict[str, torch.Tensor] = {}
         for mode, res in self.results.items():

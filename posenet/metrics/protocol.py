@@ -23,6 +23,10 @@ What :func:`compute_pose_map` does, following NOCS's ``compute_degree_cm_mAP`` w
    six classes; on NOCS REAL-test every class occurs, so the two agree there. By default the
    evaluated classes are those that occur in the ground truth; predictions of other classes
    are ignored.
+5. Nothing to evaluate is an error, not a table of NaN: no frames, or no ground-truth object
+   in the evaluated classes, raises :class:`NoGroundTruthError` (a ``ValueError``). The
+   torchmetrics wrapper passes ``allow_no_ground_truth=True`` (a validation rank or a sanity
+   check may see none) and gets the undefined APs as NaN with a ``RuntimeWarning``.
 
 Deviations from NOCS's code, all in corner cases: IoU and recall are float64 (NOCS stores
 IoUs in float32), ties are broken deterministically as described above, and rotation-error
@@ -38,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from data.conventions import CATEGORY_NAMES
 from posenet.metrics.ap import average_precision
 from posenet.metrics.iou3d import IOU_MODES, iou_3d_batch
 from posenet.metrics.matching import match_by_iou, match_by_pose
@@ -52,6 +57,10 @@ SHIFT_THRESHOLDS: np.ndarray = np.array([i / 2 for i in range(21)] + [100.0])
 """0, 0.5, ..., 10 cm, then 100 ("any translation")."""
 IOU_POSE_THRESHOLD = 0.1
 """IoU threshold whose matches restrict pose matching (NOCS and successors: 0.1)."""
+
+
+class NoGroundTruthError(ValueError):
+    """Nothing to evaluate: no frames, or no ground-truth object in the evaluated classes."""
 
 
 @dataclass
@@ -142,11 +151,15 @@ def compute_pose_map(
     shift_thresholds: Sequence[float] | np.ndarray | None = None,
     use_matches_for_pose: bool = True,
     iou_pose_threshold: float = IOU_POSE_THRESHOLD,
+    allow_no_ground_truth: bool = False,
 ) -> PoseMAPResult:
     """IoU and pose AP curves of ``frames`` by the NOCS protocol (see the module docstring).
 
     ``frames`` are :class:`FrameResult` or NOCS-keyed mappings; grids default to
     :data:`IOU_THRESHOLDS`, :data:`DEGREE_THRESHOLDS` and :data:`SHIFT_THRESHOLDS`.
+    Raises :class:`NoGroundTruthError` when ``frames`` is empty or holds no ground-truth
+    object of the evaluated classes; with ``allow_no_ground_truth`` it warns instead and
+    every AP is NaN.
     """
     return compute_pose_map_modes(
         frames,
@@ -157,6 +170,7 @@ def compute_pose_map(
         shift_thresholds=shift_thresholds,
         use_matches_for_pose=use_matches_for_pose,
         iou_pose_threshold=iou_pose_threshold,
+        allow_no_ground_truth=allow_no_ground_truth,
     )[iou_mode]
 
 
@@ -170,6 +184,7 @@ def compute_pose_map_modes(
     shift_thresholds: Sequence[float] | np.ndarray | None = None,
     use_matches_for_pose: bool = True,
     iou_pose_threshold: float = IOU_POSE_THRESHOLD,
+    allow_no_ground_truth: bool = False,
 ) -> dict[str, PoseMAPResult]:
     """:func:`compute_pose_map` for several IoU modes at once: ``{mode: PoseMAPResult}``."""
     frames = [f if isinstance(f, FrameResult) else FrameResult.from_nocs_dict(f, f"frames[{i}]") for i, f in enumerate(frames)]
@@ -198,11 +213,16 @@ def compute_pose_map_modes(
     num_gt = np.array([sum(len(g.gt) for g in groups if g.cls == c) for c in classes], dtype=np.int64)
     num_pred = np.array([sum(len(g.pred) for g in groups if g.cls == c) for c in classes], dtype=np.int64)
     if len(classes) == 0 or not np.any(num_gt > 0):
-        warnings.warn(
-            "no ground-truth object in the evaluated classes: every AP is undefined (NaN)",
-            RuntimeWarning,
-            stacklevel=2,
-        )
+        if not frames:
+            what = "no ground-truth object: no frames given"
+        elif classes:
+            names = ", ".join(CATEGORY_NAMES.get(c, str(c)) for c in classes)
+            what = f"no ground-truth object of the evaluated classes ({names}) in {len(frames)} frame(s)"
+        else:
+            what = f"no ground-truth object in {len(frames)} frame(s)"
+        if not allow_no_ground_truth:
+            raise NoGroundTruthError(f"{what}: every AP would be undefined, nothing to evaluate")
+        warnings.warn(f"{what}: every AP is undefined (NaN)", RuntimeWarning, stacklevel=2)
     results = {}
     for m in modes:
         iou_ap, pose_ap = _aps_for_mode(

@@ -142,6 +142,48 @@ def test_bad_arguments_and_bad_files(tmp_path, capsys):
     assert "bad.json" in capsys.readouterr().err
 
 
+def no_ground_truth(frames: list[FrameResult]) -> list[FrameResult]:
+    return [
+        FrameResult(gt_class_ids=[], gt_RTs=[], gt_scales=[], pred_class_ids=f.pred_class_ids,
+                    pred_scores=f.pred_scores, pred_RTs=f.pred_RTs, pred_scales=f.pred_scales)
+        for f in frames
+    ]
+
+
+def test_nothing_to_evaluate_fails_and_names_the_results(tmp_path, capsys):
+    out = tmp_path / "eval"
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["evaluate", str(empty), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(empty) in err and "no result files" in err
+    write_results_json(tmp_path / "no_frames" / "r.json", [])
+    assert main(["evaluate", str(tmp_path / "no_frames"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "no_frames") in err and "no frames" in err
+    for i, f in enumerate(no_ground_truth(make_frames(14, n=3))):
+        write_frame_json(tmp_path / "no_gt" / f"results_{i:04d}.json", f)
+    assert main(["evaluate", str(tmp_path / "no_gt"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"nothing to evaluate in {tmp_path / 'no_gt'}" in err and "no ground-truth object in 3 frame(s)" in err
+    # Ground truth exists, but none of the classes asked for: also nothing to evaluate.
+    write_results_json(tmp_path / "r.json", make_frames(15, n=4))
+    assert main(["evaluate", str(tmp_path / "r.json"), "--classes", "laptop", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "r.json") in err and "evaluated classes (laptop)" in err
+    assert not out.exists()  # no table of "-" written
+
+
+def test_module_exits_nonzero_without_ground_truth(tmp_path):
+    for i, f in enumerate(no_ground_truth(make_frames(16, n=2))):
+        write_frame_json(tmp_path / "pred" / f"results_{i:04d}.json", f)
+    proc = subprocess.run([sys.executable, "-m", "posenet", "evaluate", str(tmp_path / "pred"), "--out", str(tmp_path / "eval")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 2, proc.stderr
+    assert str(tmp_path / "pred") in proc.stderr and "no ground-truth object" in proc.stderr
+    assert not (tmp_path / "eval").exists()
+
+
 def test_module_entry_point_runs():
     proc = subprocess.run([sys.executable, "-m", "posenet", "evaluate", "--help"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and "--trust-pickle" in proc.stdout

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from data.conventions import make_sRT
 from posenet.metrics import (
     FrameResult,
+    NoGroundTruthError,
     average_precision,
     compute_pose_map,
     compute_pose_map_modes,
@@ -324,9 +325,29 @@ def test_empty_predictions_and_empty_ground_truth():
         )
         for f in frames
     ]
+    with pytest.raises(NoGroundTruthError, match=r"no ground-truth object of the evaluated classes \(bottle, bowl\) in 25 frame"):
+        compute_pose_map(no_gt, class_ids=(1, 2))
+    with pytest.raises(NoGroundTruthError, match="no ground-truth object in 25 frame"):
+        compute_pose_map(no_gt)  # no class given and none in the ground truth
+    # Ground truth only of classes not evaluated is no ground truth either.
+    only_bottles = [f for f in frames if np.any(f.gt_class_ids == 1)]
+    with pytest.raises(NoGroundTruthError, match=r"\(laptop\)"):
+        compute_pose_map(only_bottles, class_ids=(5,))
+    # The torchmetrics wrapper's opt-out: a warning and undefined (NaN) APs.
     with pytest.warns(RuntimeWarning, match="no ground-truth"):
-        res = compute_pose_map(no_gt, class_ids=(1, 2))
+        res = compute_pose_map(no_gt, class_ids=(1, 2), allow_no_ground_truth=True)
     assert np.all(np.isnan(res.iou_ap)) and np.all(np.isnan(res.mean_iou_ap))
+
+
+def test_no_frames_is_an_error_not_nan():
+    with pytest.raises(ValueError, match="no frames given") as caught:
+        compute_pose_map([])
+    assert isinstance(caught.value, NoGroundTruthError)
+    with pytest.raises(NoGroundTruthError, match="no frames given"):
+        compute_pose_map_modes([], iou_modes=("exact", "nocs"), class_ids=(1, 2, 4, 6))
+    with pytest.warns(RuntimeWarning, match="no frames given"):
+        res = compute_pose_map([], allow_no_ground_truth=True)
+    assert res.num_frames == 0 and np.all(np.isnan(res.mean_iou_ap))
 
 
 def test_full_default_grids_agree_with_reference_at_reported_thresholds():
