@@ -5,9 +5,10 @@ A :class:`~lightning.pytorch.cli.LightningCLI` over :class:`~posenet.module.Pose
 configs have three callback groups, each always present:
 
 * ``checkpoint`` (:class:`~lightning.pytorch.callbacks.ModelCheckpoint`): by default the best
-  ``val/exact/10deg5cm`` plus ``last.ckpt`` (overwritten by a new run, no ``-v1`` copies);
-  give ``checkpoint.dirpath`` so that ``fit --ckpt_path last`` finds the last checkpoint of
-  an earlier run;
+  ``val/exact/10deg5cm`` (overwritten by a new run, no ``-v1`` copies);
+* ``last_checkpoint`` (:class:`~posenet.checkpoints.LastCheckpoint`): ``last.ckpt`` in the same
+  folder, the newest training state (every ``every_n_train_steps`` steps, each epoch end and
+  the stop); give ``checkpoint.dirpath`` so that ``fit --ckpt_path last`` finds it;
 * ``lr_monitor`` (:class:`~lightning.pytorch.callbacks.LearningRateMonitor`, per step, as ``train/lr``);
 * ``results`` (:class:`~posenet.module.PoseResultWriter`): ``predict`` writes one JSON per
   frame into ``results.output_dir``/{pred,gtseg}/ for ``python -m posenet evaluate``.
@@ -31,6 +32,7 @@ from lightning.pytorch.callbacks import LearningRateMonitor, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from data.datamodule import PoseDataModule
+from posenet.checkpoints import LastCheckpoint
 from posenet.module import PoseModule, PoseResultWriter
 
 DEFAULT_MONITOR = "val/exact/10deg5cm"
@@ -71,12 +73,16 @@ class PoseCLI(LightningCLI):
         parser.set_defaults({
             "checkpoint.monitor": DEFAULT_MONITOR,
             "checkpoint.mode": "max",
-            "checkpoint.save_last": True,
+            # last.ckpt belongs to last_checkpoint: Lightning's save_last beside a monitor
+            # only refreshes it when the score improves.
+            "checkpoint.save_last": False,
             "checkpoint.filename": "epoch{epoch:03d}-step{step:07d}",
             "checkpoint.auto_insert_metric_name": False,
             # A new run overwrites last.ckpt instead of writing last-v1.ckpt next to a stale one.
             "checkpoint.enable_version_counter": False,
         })
+        parser.add_lightning_class_args(LastCheckpoint, "last_checkpoint")
+        parser.link_arguments("checkpoint.dirpath", "last_checkpoint.dirpath")
         parser.add_lightning_class_args(LoggedLearningRate, "lr_monitor")
         parser.set_defaults({"lr_monitor.logging_interval": "step"})
         parser.add_lightning_class_args(PoseResultWriter, "results")

@@ -72,6 +72,6 @@ checkpoint:
   dirpath: outputs/posenet/cluster/checkpoints
   monitor: val/exact/10deg5cm
   mode: max
-  save_last: true
+  save_last: false          # last.ckpt is written by last_checkpoint (posenet/checkpoints.py)
 results:
   output_dir: outputs/posenet/cluster/predictions

@@ -69,6 +69,6 @@ checkpoint:
   dirpath: outputs/posenet/ffb6d_8obb/checkpoints
   monitor: val/exact/10deg5cm
   mode: max
-  save_last: true
+  save_last: false          # last.ckpt is written by last_checkpoint (posenet/checkpoints.py)
 results:
   output_dir: outputs/posenet/ffb6d_8obb/predictions
