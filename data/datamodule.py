@@ -32,8 +32,9 @@ from typing import Any, Literal
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import ConcatDataset, DataLoader, Dataset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset, WeightedRandomSampler
 
+from data.augment import AugmentConfig, augment_frame, camera_elevation_deg
 from data.conventions import MUG_CLASS_ID, box_corners, is_symmetric
 from data.datasets import FrameDataset, Layout
 from data.nocs_format import Frame
@@ -51,6 +52,7 @@ class SampleConfig:
     inputs: InputConfig = InputConfig()
     max_instances: int = 16
     depth: DepthSource = "clean"
+    augment: AugmentConfig = AugmentConfig()
 
 
 def view_canonical_sRT(sRT: np.ndarray, class_id: int, handle_visible: bool) -> np.ndarray:
@@ -163,6 +165,8 @@ class PoseDataset(Dataset):
     def __getitem__(self, i: int) -> dict[str, Any]:
         frame = self.frames[i]
         rng = np.random.default_rng([self.seed, 0 if self.deterministic else self.epoch, i])
+        if not self.deterministic:
+            frame = augment_frame(frame, self.cfg.augment, rng)
         depth = self._depth(frame, rng)
         inp = prepare_inputs(frame.rgb, depth, frame.intrinsics, self.cfg.inputs, rng,
                              label_maps=(frame.mask.astype(np.int32),))
@@ -203,6 +207,13 @@ class PoseDataModule(L.LightningDataModule):
             eval_depth: the same for validation and test.
         train_views / eval_views: view indices to keep (None: all; e.g. [0] top-down).
         max_instances: GT padding per frame.
+        foreground_fraction: share of the points drawn from above the table plane
+            (:class:`~data.sampling.InputConfig`; 0 = uniform, FFB6D); stored in the
+            checkpoint and the exported bundle, so inference samples the same way.
+        augment: training-only colour jitter and camera roll (:class:`~data.augment.AugmentConfig`).
+        high_view_weight, high_view_elevation_deg: training frames whose camera is at least
+            ``high_view_elevation_deg`` above the table are drawn ``high_view_weight`` times
+            as often (1 = uniform shuffling); the twin is built from the top-down view.
     """
 
     def __init__(
@@ -218,6 +229,10 @@ class PoseDataModule(L.LightningDataModule):
         train_views: list[int] | None = None,
         eval_views: list[int] | None = None,
         max_instances: int = 16,
+        foreground_fraction: float = 0.0,
+        augment: AugmentConfig = AugmentConfig(),
+        high_view_weight: float = 1.0,
+        high_view_elevation_deg: float = 75.0,
         batch_size: int = 4,
         eval_batch_size: int | None = None,
         num_workers: int = 2,
@@ -226,8 +241,12 @@ class PoseDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        inputs = InputConfig(image_size=tuple(image_size), n_points=n_points)  # type: ignore[arg-type]
-        self.train_cfg = SampleConfig(inputs, max_instances, depth)
+        if not high_view_weight > 0:
+            raise ValueError(f"PoseDataModule: high_view_weight must be > 0, got {high_view_weight}")
+        inputs = InputConfig(image_size=tuple(image_size), n_points=n_points,  # type: ignore[arg-type]
+                             foreground_fraction=foreground_fraction)
+        augment = augment if isinstance(augment, AugmentConfig) else AugmentConfig(**dict(augment))
+        self.train_cfg = SampleConfig(inputs, max_instances, depth, augment)
         self.eval_cfg = SampleConfig(inputs, max_instances, eval_depth)
         self.datasets: dict[str, Dataset] = {}
 
@@ -271,10 +290,31 @@ class PoseDataModule(L.LightningDataModule):
                           collate_fn=collate, persistent_workers=False, drop_last=False,
                           pin_memory=torch.cuda.is_available())
 
+    def train_view_weights(self) -> np.ndarray:
+        """(len(train),) sampling weight of each training frame: ``high_view_weight`` where
+        the camera elevation is at least ``high_view_elevation_deg``, else 1 (frames
+        without a camera pose count as ordinary)."""
+        hp = self.hparams
+        weights = []
+        for ds in self.pose_datasets("train"):
+            for i in range(len(ds.frames)):
+                elevation = camera_elevation_deg(ds.frames.camera_pose(i))
+                high = elevation is not None and elevation >= hp.high_view_elevation_deg
+                weights.append(hp.high_view_weight if high else 1.0)
+        return np.asarray(weights, dtype=np.float64)
+
     def train_dataloader(self) -> DataLoader:
         # Workers are not persistent, so an epoch set by the LightningModule's
         # on_train_epoch_start (PoseDataModule.set_epoch) reaches the next epoch's workers.
-        return self._loader("train", shuffle=True)
+        if self.hparams.high_view_weight == 1.0:
+            return self._loader("train", shuffle=True)
+        hp = self.hparams
+        weights = torch.as_tensor(self.train_view_weights())
+        generator = torch.Generator().manual_seed(hp.seed + 1000 * self.pose_datasets("train")[0].epoch)
+        sampler = WeightedRandomSampler(weights, num_samples=len(weights), replacement=True, generator=generator)
+        return DataLoader(self.datasets["train"], batch_size=hp.batch_size, sampler=sampler,
+                          num_workers=hp.num_workers, collate_fn=collate, persistent_workers=False,
+                          drop_last=False, pin_memory=torch.cuda.is_available())
 
     def val_dataloader(self) -> DataLoader:
         return self._loader("val", shuffle=False)

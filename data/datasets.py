@@ -40,10 +40,12 @@ from data.conventions import (
 from data.nocs_format import (
     Frame,
     InstanceLabel,
+    frame_paths,
     read_depth_png,
     read_frame,
     read_mask_png,
     read_png,
+    read_sidecar,
 )
 
 log = logging.getLogger(__name__)
@@ -166,6 +168,15 @@ class FrameDataset:
         if self.layout == "sapien":
             return read_frame(ref.folder, ref.frame_id, load_coord=self.load_coord)
         return self._read_nocs(ref, i)
+
+    def camera_pose(self, i: int) -> np.ndarray | None:
+        """``T_world_from_cv`` (4, 4) of frame ``i`` from its sidecar alone (no images read);
+        None for layouts without one (NOCS CAMERA / REAL)."""
+        if self.layout != "sapien":
+            return None
+        ref = self.refs[i]
+        pose = read_sidecar(frame_paths(ref.folder, ref.frame_id)["meta_json"]).get("camera_pose")
+        return None if pose is None else np.asarray(pose, dtype=np.float64)
 
     # ------------------------------------------------------------------ NOCS
     def _read_nocs(self, ref: FrameRef, index: int) -> Frame:

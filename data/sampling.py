@@ -22,12 +22,20 @@ class InputConfig:
     ``image_size`` (width, height) the RGB-D image is resized to (640x480 = no resize);
     ``n_points`` sampled from the valid depth pixels (FFB6D: 12800 = 480*640/24);
     depths outside ``[min_depth, max_depth]`` metres count as invalid.
+
+    ``foreground_fraction`` of the points are drawn from the pixels more than
+    ``plane_margin`` metres above the dominant plane of the depth (the table, found by
+    RANSAC; "above" = on the camera's side), the rest uniformly from every valid pixel.
+    0 is FFB6D's uniform sampling. On a tabletop most of the image is table, so uniform
+    sampling leaves a few dozen points on a small object seen from above.
     """
 
     image_size: tuple[int, int] = (640, 480)
     n_points: int = 12800
     min_depth: float = 0.05
     max_depth: float = 3.0
+    foreground_fraction: float = 0.0
+    plane_margin: float = 0.01
 
     def __post_init__(self) -> None:
         w, h = self.image_size
@@ -37,6 +45,10 @@ class InputConfig:
             raise ValueError(f"InputConfig: n_points must be >= 4, got {self.n_points}")
         if not 0 <= self.min_depth < self.max_depth:
             raise ValueError(f"InputConfig: need 0 <= min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        if not 0.0 <= self.foreground_fraction <= 1.0:
+            raise ValueError(f"InputConfig: foreground_fraction must be in [0, 1], got {self.foreground_fraction}")
+        if not self.plane_margin >= 0.0:
+            raise ValueError(f"InputConfig: plane_margin must be >= 0 metres, got {self.plane_margin}")
 
 
 def resize_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
@@ -104,6 +116,70 @@ def sample_pixels(valid: np.ndarray, n: int, rng: np.random.Generator) -> np.nda
     return reps
 
 
+def fit_dominant_plane(points: np.ndarray, rng: np.random.Generator, iterations: int = 64,
+                       inlier_distance: float = 0.008, max_points: int = 2000) -> tuple[np.ndarray, float] | None:
+    """RANSAC plane ``n . p + d = 0`` through the most points of ``points`` (M, 3) metres.
+
+    Fits on at most ``max_points`` random points, refines on the inliers by least squares
+    and orients ``n`` toward the camera (the origin: ``d > 0``). None when fewer than 3
+    points or no plane holds 3 inliers.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if len(pts) < 3:
+        return None
+    if len(pts) > max_points:
+        pts = pts[rng.choice(len(pts), size=max_points, replace=False)]
+    triples = rng.integers(0, len(pts), size=(iterations, 3))
+    a, b, c = pts[triples[:, 0]], pts[triples[:, 1]], pts[triples[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-9
+    if not ok.any():
+        return None
+    normals, a = normals[ok] / norms[ok, None], a[ok]
+    dist = np.abs(pts @ normals.T - np.sum(normals * a, axis=1))  # (M, hypotheses)
+    counts = (dist < inlier_distance).sum(0)
+    best = int(np.argmax(counts))
+    if counts[best] < 3:
+        return None
+    inliers = pts[dist[:, best] < inlier_distance]
+    centre = inliers.mean(0)
+    n = np.linalg.svd(inliers - centre, full_matrices=False)[2][-1]
+    d = -float(n @ centre)
+    if d < 0:
+        n, d = -n, -d
+    return n, d
+
+
+def above_plane(xyz: np.ndarray, valid: np.ndarray, margin: float, rng: np.random.Generator) -> np.ndarray:
+    """(H, W) bool: valid pixels more than ``margin`` metres above the dominant plane
+    (toward the camera); every valid pixel when no plane is found."""
+    pts = xyz[valid]
+    plane = fit_dominant_plane(pts, rng)
+    if plane is None:
+        return valid.copy()
+    n, d = plane
+    out = np.zeros_like(valid)
+    out[valid] = pts @ n + d > margin
+    return out
+
+
+def sample_pixels_focused(valid: np.ndarray, foreground: np.ndarray, n: int, fraction: float,
+                          rng: np.random.Generator) -> np.ndarray:
+    """(n,) flat pixel indices: ``round(fraction * n)`` from ``foreground`` (all of them,
+    repeated, when there are fewer), the rest uniformly from ``valid``; random order."""
+    fg_idx = np.flatnonzero(foreground.ravel())
+    n_fg = min(int(round(fraction * n)), n)
+    if fg_idx.size == 0 or n_fg == 0:
+        return sample_pixels(valid, n, rng)
+    if fg_idx.size >= n_fg:
+        fg = rng.choice(fg_idx, size=n_fg, replace=False)
+    else:
+        fg = np.resize(rng.permutation(fg_idx), n_fg)
+    rest = sample_pixels(valid, n - n_fg, rng) if n > n_fg else np.zeros(0, dtype=np.int64)
+    return rng.permutation(np.concatenate([fg, rest]))
+
+
 def prepare_inputs(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: InputConfig,
                    rng: np.random.Generator, label_maps: tuple[np.ndarray, ...] = ()) -> dict[str, np.ndarray]:
     """Network inputs of one RGB-D frame.
@@ -130,7 +206,13 @@ def prepare_inputs(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: Input
     valid = (depth >= cfg.min_depth) & (depth <= cfg.max_depth)
     xyz = backproject(np.where(valid, depth, 0), K)
     normals = normals_from_xyz(xyz, valid)
-    choose = sample_pixels(valid, cfg.n_points, rng)
+    if cfg.foreground_fraction > 0:
+        if not valid.any():
+            raise ValueError("no valid depth pixel to sample points from (empty depth)")
+        foreground = above_plane(xyz, valid, cfg.plane_margin, rng)
+        choose = sample_pixels_focused(valid, foreground, cfg.n_points, cfg.foreground_fraction, rng)
+    else:
+        choose = sample_pixels(valid, cfg.n_points, rng)
     rgb_f = rgb.astype(np.float32) / 255.0
     flat_xyz = xyz.reshape(-1, 3)[choose]
     cloud = np.concatenate([flat_xyz, rgb_f.reshape(-1, 3)[choose], normals.reshape(-1, 3)[choose]], axis=1)

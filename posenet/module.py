@@ -196,12 +196,19 @@ class PoseModule(L.LightningModule):
                 )
             self.input_config = inputs
         if stage == "fit" and self.hparams.class_weights == "inverse_frequency" and not self._class_weights_fitted:
-            counts = label_pixel_counts(_train_frame_sets(dm), self.network_config.num_classes,
-                                        self.hparams.class_weight_frames)
+            if inputs is not None and inputs.foreground_fraction > 0:
+                # Points are not drawn uniformly over the pixels: count the sampled points.
+                counts = label_point_counts(_train_pose_datasets(dm), self.network_config.num_classes,
+                                            self.hparams.class_weight_frames)
+                what = "sampled points"
+            else:
+                counts = label_pixel_counts(_train_frame_sets(dm), self.network_config.num_classes,
+                                            self.hparams.class_weight_frames)
+                what = "label pixels"
             weights = inverse_frequency_weights(counts, self.hparams.class_weight_power)
             self.loss.class_weights.copy_(weights.to(self.loss.class_weights))
             self._class_weights_fitted = True
-            log.info("class weights (inverse frequency of %s label pixels): %s", counts.tolist(),
+            log.info("class weights (inverse frequency of %s %s): %s", counts.tolist(), what,
                      [round(w, 4) for w in weights.tolist()])
 
     def on_fit_start(self) -> None:
@@ -383,12 +390,13 @@ def frame_results(batch: Mapping[str, Any], detections: Sequence[Sequence[VotedI
 def input_config_to_dict(cfg: InputConfig) -> dict[str, Any]:
     """Plain form of an :class:`InputConfig` (lists, floats) for checkpoints and bundles."""
     return {"image_size": [int(v) for v in cfg.image_size], "n_points": int(cfg.n_points),
-            "min_depth": float(cfg.min_depth), "max_depth": float(cfg.max_depth)}
+            "min_depth": float(cfg.min_depth), "max_depth": float(cfg.max_depth),
+            "foreground_fraction": float(cfg.foreground_fraction), "plane_margin": float(cfg.plane_margin)}
 
 
 def input_config_from_dict(d: Mapping[str, Any]) -> InputConfig:
     """Inverse of :func:`input_config_to_dict`; ``ValueError`` naming unknown keys."""
-    known = {"image_size", "n_points", "min_depth", "max_depth"}
+    known = {"image_size", "n_points", "min_depth", "max_depth", "foreground_fraction", "plane_margin"}
     unknown = sorted(set(d) - known)
     if unknown:
         raise ValueError(f"input config: unknown keys {unknown}")
@@ -403,7 +411,7 @@ def _datamodule_inputs(dm: Any) -> InputConfig | None:
     return getattr(cfg, "inputs", None)
 
 
-def _train_frame_sets(dm: Any) -> list[Any]:
+def _train_pose_datasets(dm: Any) -> list[Any]:
     if dm is None or not hasattr(dm, "pose_datasets"):
         raise ValueError("PoseModule: class_weights='inverse_frequency' needs a PoseDataModule with a train set")
     if not dm.pose_datasets("train"):
@@ -411,7 +419,28 @@ def _train_frame_sets(dm: Any) -> list[Any]:
     parts = dm.pose_datasets("train")
     if not parts:
         raise ValueError("PoseModule: class_weights='inverse_frequency' needs training frames (data.train_root)")
-    return [p.frames for p in parts]
+    return parts
+
+
+def _train_frame_sets(dm: Any) -> list[Any]:
+    return [p.frames for p in _train_pose_datasets(dm)]
+
+
+def label_point_counts(datasets: Sequence[Any], num_classes: int, max_frames: int) -> torch.Tensor:
+    """(num_classes,) int64 class counts of the sampled points (``labels`` of the samples)
+    of up to ``max_frames`` training samples spread evenly over the concatenated datasets."""
+    index = [(s, i) for s, ds in enumerate(datasets) for i in range(len(ds))]
+    if not index:
+        raise ValueError("label_point_counts: no samples")
+    picks = np.unique(np.linspace(0, len(index) - 1, min(len(index), max_frames)).round().astype(np.int64))
+    counts = torch.zeros(num_classes, dtype=torch.int64)
+    for p in picks:
+        s, i = index[p]
+        labels = datasets[s][i]["labels"]
+        if labels.numel() and int(labels.max()) >= num_classes:
+            raise ValueError(f"sample {i}: class id {int(labels.max())} outside the network's {num_classes} classes")
+        counts += torch.bincount(labels.reshape(-1), minlength=num_classes)
+    return counts
 
 
 def label_pixel_counts(frame_sets: Sequence[Any], num_classes: int, max_frames: int) -> torch.Tensor:

@@ -54,7 +54,8 @@ model:
   kp_weight: 1.0
   ctr_weight: 1.0
   focal_gamma: 2.0
-  class_weights: null
+  class_weights: inverse_frequency   # mugs are 55 % of the objects; background most of the points
+  class_weight_power: 0.5
   voting:
     bandwidth: 0.04
   eval_class_ids: [1, 2, 4, 6]
@@ -75,10 +76,17 @@ data:
   eval_batch_size: 4
   num_workers: 2
   seed: 0
+  foreground_fraction: 0.7   # 70 % of the points from above the table plane (issue 14: few points on small objects)
+  augment:
+    colour: 0.25             # brightness / contrast / saturation x (1 +- 0.25)
+    roll_deg: 15.0           # camera roll of an ordinary view
+    full_roll_elevation_deg: 70.0   # views this steep or steeper: any roll (no image "up" from above)
+  high_view_weight: 3.0      # views >= 75 deg elevation (the twin's top-down one) drawn 3x as often
+  high_view_elevation_deg: 75.0
 checkpoint:
   dirpath: outputs/posenet/tiny/checkpoints
   monitor: val/exact/10deg5cm
   mode: max
-  save_last: true
+  save_last: false          # last.ckpt is written by last_checkpoint (posenet/checkpoints.py)
 results:
   output_dir: outputs/posenet/tiny/predictions

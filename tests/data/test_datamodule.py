@@ -99,3 +99,45 @@ def test_symmetric_targets_do_not_depend_on_the_free_rotation(class_id, handle_v
 def test_asymmetric_targets_are_unchanged():
     sRT = make_sRT(rot_y(0.3), [0, 0, 1], 0.1)
     assert view_canonical_sRT(sRT, 6, True) is sRT
+
+
+def test_augmented_training_samples_keep_votes_on_their_objects(tiny_dataset):
+    """Camera roll and colour jitter move labels with pixels: every object's centre votes
+    still land on its (rolled) centre, and evaluation samples are never augmented."""
+    from data.augment import AugmentConfig
+
+    dm = PoseDataModule(train_root=str(tiny_dataset / "train"), val_root=str(tiny_dataset / "test"),
+                        image_size=(80, 60), n_points=256, batch_size=2, num_workers=0, depth="clean",
+                        foreground_fraction=0.5, augment=AugmentConfig(colour=0.3, roll_deg=20.0,
+                                                                       full_roll_elevation_deg=80.0))
+    dm.setup("fit")
+    train = dm.datasets["train"]
+    plain = PoseDataset(train.frames, SampleConfig(InputConfig((80, 60), 256), depth="clean"))
+    s, p = train[0], plain[0]  # view 0: top-down, rolled anywhere
+    assert not torch.allclose(s["gt_sRT"][0], p["gt_sRT"][0])
+    labels = s["labels"].numpy()
+    xyz = s["cloud"][:, :3].numpy()
+    for k in range(int((s["gt_class_ids"] > 0).sum())):
+        sel = s["instance_labels"].numpy() == int(s["gt_instance_ids"][k])
+        if sel.sum() < 5:
+            continue
+        ctr = xyz[sel] - s["ctr_offsets"].numpy()[sel]
+        np.testing.assert_allclose(ctr, np.broadcast_to(s["gt_sRT"][k][:3, 3].numpy(), ctr.shape), atol=1e-5)
+        # the points really are on that object: within its box
+        assert np.linalg.norm(xyz[sel] - s["gt_sRT"][k][:3, 3].numpy(), axis=1).max() < 0.25
+    assert (labels > 0).mean() > (p["labels"].numpy() > 0).mean()  # focused sampling
+    assert dm.eval_cfg.augment == AugmentConfig() and dm.eval_cfg.inputs.foreground_fraction == 0.5
+
+
+def test_high_views_are_drawn_more_often(tiny_dataset):
+    dm = PoseDataModule(train_root=str(tiny_dataset / "train"), image_size=(80, 60), n_points=64,
+                        batch_size=1, num_workers=0, high_view_weight=5.0, high_view_elevation_deg=75.0)
+    dm.setup("fit")
+    weights = dm.train_view_weights()
+    ids = [r.frame_id for r in dm.datasets["train"].frames.refs]
+    assert [w for w, i in zip(weights, ids, strict=True) if int(i) == 0] == [5.0, 5.0]  # top-down views
+    assert sorted(set(weights.tolist())) == [1.0, 5.0]
+    loader = dm.train_dataloader()
+    assert loader.sampler.num_samples == len(weights)
+    with pytest.raises(ValueError, match="high_view_weight"):
+        PoseDataModule(high_view_weight=0.0)

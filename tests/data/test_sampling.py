@@ -64,3 +64,44 @@ def test_too_few_pixels_repeat_and_empty_depth_raises():
         prepare_inputs(np.zeros((4, 4, 3), np.uint8), np.ones((4, 5)), K, InputConfig((8, 8), 4), rng)
     with pytest.raises(ValueError, match="positive focal"):
         prepare_inputs(np.zeros((4, 4, 3), np.uint8), np.ones((4, 4)), np.zeros((3, 3)), InputConfig((8, 8), 4), rng)
+
+
+def tabletop_depth(h=96, w=128):
+    """A tilted table plane with a 6 cm tall box standing on it (seen from 0.9 m), and its mask."""
+    K = np.array([[110.0, 0, w / 2 - 0.5], [0, 110.0, h / 2 - 0.5], [0, 0, 1]])
+    n = np.array([0.0, -0.5, -1.0])
+    n /= np.linalg.norm(n)
+    depth = plane_depth(h, w, K, n, -0.9)
+    box = np.zeros((h, w), bool)
+    box[40:52, 60:72] = True
+    depth[box] -= 0.06 / abs(n[2])  # its top, 6 cm above the table along the viewing direction
+    return depth, K, box, n
+
+
+def test_dominant_plane_is_the_table_oriented_toward_the_camera():
+    from data.sampling import fit_dominant_plane
+
+    depth, K, box, n_true = tabletop_depth()
+    xyz = backproject(depth, K)
+    plane = fit_dominant_plane(xyz[depth > 0], np.random.default_rng(0))
+    assert plane is not None
+    n, d = plane
+    assert d > 0 and abs(float(n @ -n_true)) > 0.999  # normal faces the camera (origin)
+    assert fit_dominant_plane(xyz[:1, :2].reshape(-1, 3), np.random.default_rng(0)) is None
+
+
+def test_focused_sampling_puts_its_share_of_points_on_the_object():
+    depth, K, box, _ = tabletop_depth()
+    rgb = np.zeros(depth.shape + (3,), np.uint8)
+    mask = box.astype(np.int32)
+    share = box.mean()
+    for fraction, lo, hi in ((0.0, 0.0, 3 * share), (0.7, 0.68, 0.75)):
+        cfg = InputConfig(image_size=(128, 96), n_points=400, foreground_fraction=fraction)
+        out = prepare_inputs(rgb, depth, K, cfg, np.random.default_rng(3), label_maps=(mask,))
+        on_box = float(np.mean(out["label_maps"][0] == 1))
+        assert lo <= on_box <= hi, (fraction, on_box)
+        # random order: the first quarter (RandLA-Net's first sub-sample) has the same share
+        first = out["label_maps"][0][:100]
+        assert abs(float(np.mean(first == 1)) - on_box) < 0.15
+    with pytest.raises(ValueError, match="foreground_fraction"):
+        InputConfig(foreground_fraction=1.5)
