@@ -1,8 +1,11 @@
-"""The issue's real result: ``tiny.yaml`` trained <= 30 min on the benchmark train scenes,
+"""A pose-network preset trained on the benchmark train scenes within its time budget,
 evaluated on the held-out test scenes (unseen object models), next to the thesis's Table 3.2.
 
     python -m data generate --config configs/data/bench.yaml --out cache/datasets/bench   # once
-    python -m benchmarks.train_tiny                     # fit (30 min budget), predict, evaluate, export
+    python -m benchmarks.train_tiny                     # tiny.yaml: fit (30 min budget), predict, evaluate, export
+    python -m benchmarks.train_tiny --config configs/posenet/shipped.yaml --name shipped \
+        --export models/ffb6d_8obb_shipped.pt          # the shipped model (2 h budget)
+    python -m benchmarks.train_tiny --resume ...        # continue a killed fit from its last.ckpt
 
 Runs, as separate processes (the commands are printed, and can be run by hand):
 
@@ -16,8 +19,9 @@ Runs, as separate processes (the commands are printed, and can be run by hand):
 4. ``python -m posenet export`` to ``<out>/model.pt`` and the end-to-end inference speed of
    that bundle on test frames;
 
-then writes ``benchmarks/results/posenet_tiny_result.md``. ``--skip-fit`` re-evaluates an
-existing run.
+then writes ``benchmarks/results/posenet_<name>_result.md`` and ``.json`` (mAP in percent
+per IoU mode and segmentation, ``frames``, ``train_minutes``, ``bundle``). ``--skip-fit``
+re-evaluates an existing run.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
+import json  # noqa: E402
 import platform  # noqa: E402
 import shlex  # noqa: E402
 import subprocess  # noqa: E402
@@ -40,9 +45,11 @@ from benchmarks.machine import cpu_model  # noqa: E402
 from data.atomic import write_text_atomic  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-RESULT = REPO / "benchmarks" / "results" / "posenet_tiny_result.md"
+RESULTS = REPO / "benchmarks" / "results"
 COLUMNS = (("iou25", "IoU25"), ("iou50", "IoU50"), ("iou75", "IoU75"), ("5deg5cm", "5°5cm"),
            ("10deg5cm", "10°5cm"), ("10deg10cm", "10°10cm"))
+JSON_KEYS = (("iou25", "IoU25"), ("iou50", "IoU50"), ("iou75", "IoU75"), ("5deg2cm", "5deg2cm"),
+             ("5deg5cm", "5deg5cm"), ("10deg2cm", "10deg2cm"), ("10deg5cm", "10deg5cm"), ("10deg10cm", "10deg10cm"))
 THESIS_SAPIEN = {
     "FFB6D-8OBB (thesis, SAPIEN)": (77.3, 71.9, 56.8, 71.2, 76.8, 78.1),
     "FFB6D-8OBB GTseg (thesis, SAPIEN)": (96.7, 92.0, 72.1, 78.6, 83.9, 84.5),
@@ -66,11 +73,17 @@ def run(cmd: list[str], log: Path) -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "posenet" / "tiny.yaml")
+    ap.add_argument("--name", default=None, help="preset name in the results (default: the config's stem)")
     ap.add_argument("--out", type=Path, default=None, help="run folder (default: the config's default_root_dir)")
     ap.add_argument("--skip-fit", action="store_true", help="evaluate the existing last.ckpt only")
-    ap.add_argument("--result", type=Path, default=RESULT, help="Markdown file to write")
+    ap.add_argument("--resume", action="store_true", help="continue the fit from last.ckpt (its time budget included)")
+    ap.add_argument("--export", type=Path, default=None, help="also copy the exported bundle here (e.g. models/NAME.pt)")
+    ap.add_argument("--result", type=Path, default=None,
+                    help="Markdown file to write (default: benchmarks/results/posenet_<name>_result.md)")
     ap.add_argument("--fps-frames", type=int, default=30, help="test frames for the inference speed (0: skip)")
     args = ap.parse_args(argv)
+    name = args.name or args.config.stem
+    result_md = args.result or RESULTS / f"posenet_{name}_result.md"
 
     cfg = yaml.safe_load(args.config.read_text())
     out = Path(args.out or cfg["trainer"]["default_root_dir"])
@@ -89,9 +102,12 @@ def main(argv: list[str] | None = None) -> int:
                     "--checkpoint.dirpath", str(ckpt_dir), "--results.output_dir", str(out / "predictions")]
     log = out / "train_tiny.log"
     fit_s = None
-    if not args.skip_fit:
-        fit_s = run([*py, "fit", *cfg_arg], log)
     last = ckpt_dir / "last.ckpt"
+    if not args.skip_fit:
+        resume = ["--ckpt_path", str(last)] if args.resume and (REPO / last).is_file() else []
+        fit_s = run([*py, "fit", *cfg_arg, *resume], log)
+        if resume:  # the budget spans the runs: report the whole fit
+            fit_s = _earlier_fit_seconds(REPO / out, REPO / last) or fit_s
     if not (REPO / last).is_file():
         print(f"error: no {last}", file=sys.stderr)
         return 2
@@ -113,13 +129,15 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = []
     n_frames = 0
-    for variant, label in (("pred", "FFB6D-8OBB tiny (ours)"), ("gtseg", "FFB6D-8OBB tiny GTseg (ours)")):
+    figures: dict[str, dict[str, dict[str, float]]] = {"exact": {}, "nocs": {}}
+    for variant, label in (("pred", f"FFB6D-8OBB {name} (ours)"), ("gtseg", f"FFB6D-8OBB {name} GTseg (ours)")):
         frames = load_results(REPO / results / variant)
         n_frames = len(frames)
         res = compute_pose_map_modes(frames, iou_modes=("nocs", "exact"), class_ids=cfg["model"]["eval_class_ids"])
         for mode in ("nocs", "exact"):
             v = reported_values(res[mode])
             rows.append((f"{label}, {mode} IoU", tuple(100 * v[k] for k, _ in COLUMNS)))
+            figures[mode][variant] = {json_key: round(100 * float(v[k]), 2) for k, json_key in JSON_KEYS}
     ck = torch.load(REPO / last, map_location="cpu", weights_only=True)
     steps, epoch = int(ck["global_step"]), int(ck["epoch"])
 
@@ -147,8 +165,10 @@ def main(argv: list[str] | None = None) -> int:
     net = cfg["model"]["network"]
     n_params = sum(v.numel() for v in torch.load(REPO / bundle, weights_only=True)["state_dict"].values())
     fit_text = f"{fit_s / 60:.1f} min wall" if fit_s is not None else "an earlier run of unknown length"
+    budget = _budget_text(cfg["trainer"].get("max_time"))
+    command = "python -m benchmarks.train_tiny" + ("" if name == "tiny" else f" --config {args.config} --name {name}")
     lines = [
-        "## FFB6D-8OBB tiny: trained <= 30 min on a CPU, held-out test scenes (`python -m benchmarks.train_tiny`)",
+        f"## FFB6D-8OBB {name}: trained <= {budget} on a CPU, held-out test scenes (`{command}`)",
         "",
         f"Machine: {cpu_model()}, {os.cpu_count()} cores; Python {platform.python_version()}, torch {torch.__version__}, "
         f"numpy {np.__version__}. Training: `{args.config.relative_to(REPO) if args.config.is_absolute() else args.config}` "
@@ -162,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         *table,
         "",
         "Differences in setup (ours vs the thesis's SAPIEN rows):",
-        f"- Network: the tiny preset ({n_params / 1e6:.2f} M parameters, {net['image_width']}x{net['image_height']} "
+        f"- Network: the {name} preset ({n_params / 1e6:.2f} M parameters, {net['image_width']}x{net['image_height']} "
         f"image, {net['n_points']} points) vs FFB6D's full size (33.8 M, ResNet-34, 640x480, 12800 points).",
         f"- Training data: {n_train_frames} frames (80 train scenes x 31 views, `configs/data/bench.yaml`) vs "
         f"80 scenes x 1201 views (~96k frames); {fit_text} on 2 CPU cores vs GPU training to convergence.",
@@ -176,11 +196,32 @@ def main(argv: list[str] | None = None) -> int:
     ]
     if fps_line:
         lines += ["", fps_line]
-    lines += ["", f"Reports: `{out}/eval_pred/summary.md`, `{out}/eval_gtseg/summary.md`; bundle `{bundle}`."]
+    shipped = bundle
+    if args.export is not None:
+        import shutil
+
+        (REPO / args.export).parent.mkdir(parents=True, exist_ok=True)
+        tmp = (REPO / args.export).with_suffix(".tmp")
+        shutil.copyfile(REPO / bundle, tmp)
+        tmp.replace(REPO / args.export)
+        shipped = args.export
+    lines += ["", f"Reports: `{out}/eval_pred/summary.md`, `{out}/eval_gtseg/summary.md`; bundle `{shipped}`."]
     text = "\n".join(lines) + "\n"
-    write_text_atomic(args.result, text)
+    write_text_atomic(result_md, text)
+    payload = {**figures, "frames": n_frames, "train_minutes": None if fit_s is None else round(fit_s / 60, 1),
+               "steps": steps, "bundle": str(shipped), "config": str(args.config), "machine": cpu_model()}
+    write_text_atomic(result_md.with_suffix(".json"), json.dumps(payload, indent=2) + "\n")
     print(text)
     return 0
+
+
+def _budget_text(max_time: str | None) -> str:
+    """'30 min' / '2 h' from Lightning's ``DD:HH:MM:SS``."""
+    if not max_time:
+        return "its epoch budget"
+    d, h, m, s = (int(x) for x in str(max_time).split(":"))
+    minutes = (d * 24 + h) * 60 + m + s / 60
+    return f"{minutes / 60:g} h" if minutes >= 60 and minutes % 60 == 0 else f"{minutes:g} min"
 
 
 def _earlier_fit_seconds(out: Path, last: Path) -> float | None:

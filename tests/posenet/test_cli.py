@@ -45,7 +45,7 @@ def test_config_values_follow_the_thesis_and_ffb6d():
         assert (m["lr_schedule"], m["lr"], m["base_lr"]) == ("cyclic", 1e-3, 1e-5), name
         assert (m["seg_weight"], m["kp_weight"], m["ctr_weight"], m["focal_gamma"]) == (2.0, 1.0, 1.0, 2.0)
         assert cfg["data"]["batch_size"] == 3, name
-        assert cfg["checkpoint"]["save_last"] is True and cfg["checkpoint"]["dirpath"]
+        assert cfg["checkpoint"]["save_last"] is False and cfg["checkpoint"]["dirpath"]  # last.ckpt: last_checkpoint
     full = load("ffb6d_8obb.yaml")
     assert full["data"]["train_root"] == "cache/datasets/tabletop/train"
     assert full["data"]["test_root"] == "cache/datasets/tabletop/test"
@@ -58,6 +58,28 @@ def test_config_values_follow_the_thesis_and_ffb6d():
     assert cluster["strategy"] == "ddp" and cluster["precision"] == "bf16-mixed"
     assert cluster["sync_batchnorm"] is True and cluster["use_distributed_sampler"] is True
     assert cluster["num_nodes"] >= 2 and cluster["devices"] >= 1
+
+
+def test_shipped_config_is_the_tiny_run_continued():
+    """The shipped model's first 1240 steps are the tiny preset's run (benchmarks/BENCHMARKS.md
+    reports its step-1240 checkpoint as the 30-minute row), so the two configs may differ
+    only in the budget, the epochs, the output paths and the step checkpoint."""
+    tiny, shipped = load("tiny.yaml"), load("shipped.yaml")
+
+    def paths_free(cfg):
+        cfg = json.loads(json.dumps(cfg).replace("outputs/posenet/shipped", "outputs/posenet/tiny"))
+        for key in ("max_time", "max_epochs", "callbacks"):
+            cfg["trainer"].pop(key, None)
+        return cfg
+
+    assert paths_free(shipped) == paths_free(tiny)
+    assert shipped["trainer"]["max_time"] == "00:02:00:00" and shipped["trainer"]["max_epochs"] == 8
+    steps_per_epoch = 2480 // tiny["data"]["batch_size"]
+    tiny_steps = tiny["trainer"]["max_epochs"] * steps_per_epoch
+    assert tiny_steps % (2 * tiny["model"]["cycle_step_size"]) == 0  # both end a cycle, at a low rate
+    assert (shipped["trainer"]["max_epochs"] * steps_per_epoch) % (2 * tiny["model"]["cycle_step_size"]) == 0
+    (step_ckpt,) = shipped["trainer"]["callbacks"]
+    assert step_ckpt["init_args"]["every_n_train_steps"] == tiny_steps
 
 
 def test_sbatch_launches_the_cluster_config_with_matching_geometry():
@@ -167,3 +189,24 @@ def test_python_m_posenet_lists_every_command():
     res = subprocess.run([sys.executable, "-m", "posenet", "fit", "--help"], capture_output=True, text=True,
                          cwd=REPO, timeout=120)
     assert res.returncode == 0 and "--model.network.n_points" in res.stdout and "--checkpoint.monitor" in res.stdout
+
+
+@pytest.mark.render
+@pytest.mark.slow
+def test_last_ckpt_is_the_final_state_when_the_score_stops_improving(tiny_dataset, tmp_path, monkeypatch):
+    """Lightning's save_last beside a monitor stays at the best step; last_checkpoint does not.
+
+    Three epochs of two steps with an untrained network: the monitored mAP is 0 after every
+    epoch, so only the first epoch's checkpoint is ever the best one.
+    """
+    monkeypatch.chdir(tmp_path)
+    tiny = str(REPO / "configs" / "posenet" / "tiny.yaml")
+    ckpts = tmp_path / "ckpts"
+    cli = PoseCLI(args=["fit", "--config", tiny, *overrides(tiny_dataset), f"--checkpoint.dirpath={ckpts}",
+                        "--trainer.limit_val_batches=1", "--trainer.limit_train_batches=2",
+                        "--trainer.max_time=null", "--trainer.max_epochs=3", "--model.cycle_step_size=4",
+                        "--trainer.logger=false", "--last_checkpoint.every_n_train_steps=0"])
+    assert cli.trainer.global_step == 6
+    best = [p for p in ckpts.glob("epoch*.ckpt")]
+    assert len(best) == 1 and torch.load(best[0], weights_only=True)["global_step"] == 2
+    assert torch.load(ckpts / "last.ckpt", weights_only=True)["global_step"] == 6
