@@ -60,15 +60,17 @@ def camera_elevation_deg(camera_pose: np.ndarray | None) -> float | None:
 
 
 def jitter_colour(rgb: np.ndarray, amplitude: float, rng: np.random.Generator) -> np.ndarray:
-    """uint8 RGB with brightness, contrast and saturation each scaled by ``1 +- amplitude``."""
-    img = rgb.astype(np.float32)
+    """uint8 RGB with brightness, contrast and saturation each scaled by ``1 +- amplitude``.
+
+    Brightness and contrast (about the image's mean) are one lookup table; saturation
+    blends with the grey image. uint8 throughout (a few ms at 640x480).
+    """
     b, c, s = 1.0 + rng.uniform(-amplitude, amplitude, size=3)
-    img = img * b
-    mean = img.mean()
-    img = (img - mean) * c + mean
-    grey = img.mean(axis=2, keepdims=True)
-    img = (img - grey) * s + grey
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    mean = float(rgb[::8, ::8].mean()) * b
+    lut = np.clip((np.arange(256, dtype=np.float64) * b - mean) * c + mean + 0.5, 0, 255).astype(np.uint8)
+    img = cv2.LUT(np.ascontiguousarray(rgb), lut)
+    grey = cv2.cvtColor(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
+    return cv2.addWeighted(img, float(s), grey, float(1.0 - s), 0.0)
 
 
 def roll_matrix(angle_rad: float) -> np.ndarray:

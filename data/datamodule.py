@@ -24,6 +24,7 @@ under DDP (Lightning's distributed sampler shards the indices).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -165,9 +166,11 @@ class PoseDataset(Dataset):
     def __getitem__(self, i: int) -> dict[str, Any]:
         frame = self.frames[i]
         rng = np.random.default_rng([self.seed, 0 if self.deterministic else self.epoch, i])
-        if not self.deterministic:
-            frame = augment_frame(frame, self.cfg.augment, rng)
         depth = self._depth(frame, rng)
+        if not self.deterministic and self.cfg.augment.enabled:
+            # Only the depth the network sees is turned with the image.
+            frame = augment_frame(dataclasses.replace(frame, depth=depth, depth_noisy=None), self.cfg.augment, rng)
+            depth = frame.depth
         inp = prepare_inputs(frame.rgb, depth, frame.intrinsics, self.cfg.inputs, rng,
                              label_maps=(frame.mask.astype(np.int32),))
         inst = inp.pop("label_maps")[0]
