@@ -5,7 +5,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test bench lint clean-outputs
+.PHONY: setup demo test bench lint lock clean-outputs
 
 setup:
 	@scripts/setup.sh
@@ -21,6 +21,10 @@ bench: setup
 
 lint: setup
 	$(VENV)/bin/ruff check .
+
+# Re-resolve pyproject.toml in a fresh venv and rewrite requirements.lock (see scripts/lock.sh).
+lock:
+	@scripts/lock.sh
 
 clean-outputs:
 	rm -rf outputs/demo

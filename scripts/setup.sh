@@ -52,15 +52,20 @@ system_packages() {
 }
 
 python_env() {
+  # Every package at the exact version of requirements.lock (scripts/lock.sh, `make lock`,
+  # refreshes it); the stamp hashes pyproject.toml and the lock, so a change to either reinstalls.
   local stamp="$VENV/.tabletop-twin-installed"
+  local lock="$ROOT/requirements.lock"
   local want
-  want=$(cat pyproject.toml | sha1sum | cut -c1-16)
+  [ -f "$lock" ] || { log "missing $lock (scripts/lock.sh writes it)"; return 1; }
+  want=$(cat pyproject.toml "$lock" | sha1sum | cut -c1-16)
   if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then log "venv up to date"; return 0; fi
   [ -x "$VENV/bin/python" ] || { log "creating $VENV"; "$PYTHON" -m venv "$VENV"; }
-  "$VENV/bin/python" -m pip install -q --upgrade pip
+  log "installing the locked packages ($(grep -cvE '^\s*(#|$)' "$lock") in requirements.lock)"
+  "$VENV/bin/python" -m pip install -q -c "$lock" pip
   # torch first and pinned: the CPU build of 2.13.0; a bare 'torch' would pull a CUDA build.
-  "$VENV/bin/python" -m pip install -q "torch==2.13.0"
-  "$VENV/bin/python" -m pip install -q -e ".[dev]"
+  "$VENV/bin/python" -m pip install -q -c "$lock" "torch==2.13.0"
+  "$VENV/bin/python" -m pip install -q -c "$lock" -e ".[dev]"
   echo "$want" > "$stamp"
   log "venv ready"
 }
