@@ -133,7 +133,7 @@ def _count_row(name: str, s: dict[str, Any], extra: str = "") -> str:
 
 def _figure_row(name: str, s: dict[str, Any]) -> str:
     e = s["median_extent_ratio"]
-    yaw_ok = s.get("handle_yaw_within_20_of_matched", s["yaw_within_20_fraction"])
+    yaw_ok = s["yaw_within_20_fraction"]  # over the matched objects with a yaw (non-symmetric)
     return (f"| {name} | {s['counts'][MATCHED]} | {_f(e['x'])} | {_f(e['y'])} | {_f(e['z'])} | {_f(e['width_xz'])} | "
             f"{_f(s['median_tilt_deg'], '.1f')} | {_f(s['median_abs_yaw_deg'], '.1f')} | {_f(yaw_ok)} | "
             f"{_f(s['median_trans_cm'], '.1f')} | {_f(s['median_iou_exact'])} | {_f(s['median_iou_nocs'])} |")
@@ -148,7 +148,7 @@ def section(js: dict[str, Any]) -> str:
     rows += [_count_row(k, s) for k, s in js["per_class"].items()]
     rows += [_count_row(f"mug, {k}", s) for k, s in js["mug_handle"].items()]
     fig_head = ["| group | matched | x | y | z | width (x+z) | tilt (°) | \\|yaw\\| (°) | yaw ≤ 20° | trans (cm) "
-                "| IoU exact | IoU NOCS |", "|---|---:|" + "---:|" * 11]
+                "| IoU exact | IoU NOCS |", "|---|---:|" + "---:|" * 10]
     figs = [_figure_row("all", js["all"])]
     figs += [_figure_row(k, s) for k, s in js["per_class"].items()]
     figs += [_figure_row(f"mug, {k}", s) for k, s in js["mug_handle"].items()]
@@ -181,7 +181,7 @@ def section(js: dict[str, Any]) -> str:
         f"Machine: {js['machine']}. Bundle `{js['bundle']}`; frames `{js['frames_root']}` ({js['frames']} frames, "
         f"{views}; "
         f"{js['depth']} depth); {js['seconds']:.0f} s ({js['frames'] / max(js['seconds'], 1e-9):.2f} frames/s, "
-        "network, voting and diagnosis).",
+        f"network, voting and diagnosis; load average before/after {js.get('load', '?')}: a shared machine).",
         "",
         "Each ground-truth object is matched to the detection of its class with the highest exact 3D IoU (> 0), as "
         "in the views benchmark, or given the first reason that applies, from the network's outputs and the "
@@ -246,9 +246,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     predictor = Predictor.from_checkpoint(args.bundle, device=args.device)
     indices = pick(len(dataset), args.limit)
+    load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
     records = diagnose_dataset(predictor, dataset, indices, depth=args.depth, progress=True)
     seconds = time.perf_counter() - t0
+    load = f"{load_before:.2f} / {os.getloadavg()[0]:.2f}"
     meta = {
         "command": "python -m benchmarks.bench_failures " + " ".join(argv if argv is not None else sys.argv[1:]),
         "machine": machine(torch.get_num_threads()),
@@ -259,6 +261,7 @@ def main(argv: list[str] | None = None) -> int:
         "limit": args.limit,
         "depth": args.depth,
         "seconds": round(seconds, 1),
+        "load": load,
         "min_points": predictor.voting.min_points,
         "json": _rel(args.json),
     }

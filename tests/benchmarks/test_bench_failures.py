@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -163,6 +164,11 @@ def test_the_summary_and_section_of_an_oracle_run():
     assert text.startswith("## Failure anatomy") and "Machine: test." in text
     assert "| all | 9 | 9 (100%) | 0 | 0 | 0 | 0 | 0 | 0 | 0 |" in text
     assert "| mug, handle visible | 3 | 3 (100%) |" in text
+    # Every Markdown table has as many cells in each row as in its header.
+    cells = [len(re.findall(r"(?<!\\)\|", line)) if line.startswith("|") else 0 for line in text.splitlines()]
+    for prev, cur in zip(cells, cells[1:], strict=False):
+        assert not (prev and cur) or prev == cur
+    assert max(cells) == 13  # the figure tables: 12 columns
 
 
 def test_pick_spreads_frames_evenly():
