@@ -8,6 +8,7 @@ and plain commands::
 
     evaluate   NOCS-protocol mAP tables from result JSON (e.g. what predict wrote)
     export     Lightning checkpoint -> inference bundle for posenet.Predictor
+    infer      a bundle or shipped model over dataset frames -> result JSON
 
 Each plain subcommand lives in its own module with ``add_arguments(parser)`` and
 ``run(args) -> int``; :data:`SUBCOMMANDS` maps the command name to that module. The
@@ -30,6 +31,7 @@ import sys  # noqa: E402
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "evaluate": ("posenet.evaluate", "NOCS-protocol pose mAP tables and plots from result files"),
     "export": ("posenet.export", "Lightning checkpoint -> self-contained inference bundle (model.pt)"),
+    "infer": ("posenet.infer", "a bundle or shipped model over dataset frames -> per-frame result JSON"),
 }
 """command -> (module, one-line help)."""
 

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -92,9 +91,12 @@ class Predictor:
 
         Both are read with ``torch.load(weights_only=True)``; a bundle of another format or
         format major version raises :class:`~posenet.export.IncompatibleBundleError`.
-        ``kwargs`` go to the constructor (``seed``, ``dense_radius``, ``voting``).
+        ``kwargs`` go to the constructor (``seed``, ``dense_radius``, ``voting``). ``path``
+        may also be the name of a model shipped under ``models/`` (:mod:`posenet.shipped`).
         """
-        path = Path(path)
+        from posenet.shipped import resolve_model
+
+        path = resolve_model(path)
         obj = read_torch_file(path)
         if isinstance(obj, Mapping) and "format" in obj:
             bundle = check_bundle(obj, str(path))
