@@ -9,3 +9,4 @@ train_minutes: 10                          # wall-clock training budget on a 2-c
 train_epochs: 30
 grasp_scenes: 1                            # test scenes whose every object is grasped via its twin
 baseline: true                             # the same grasps via the plane-based twin on GT segmentation
+shipped_model: ffb6d_8obb_tabletop         # models/<name>.pt on the same test views (null: skip)

@@ -11,7 +11,14 @@ Stages (each one a command a user can also run by hand; the exact commands are p
 7. grasp     every object of one test scene via its twin, trajectory transfer (python -m grasp benchmark)
 8. baseline  the same grasps via the plane-based baseline twin on GT segmentation (thesis 3.2.1),
              for comparison: it separates what the short-trained network costs from the rest
-9. report    outputs/demo/REPORT.md with the tables and pictures
+9. shipped   the model shipped under models/ (trained on the benchmark scenes) on the same
+             test views: mAP, twins and the same grasps (python -m posenet infer / evaluate,
+             python -m recon, python -m grasp benchmark), beside the demo's own network
+10. report   outputs/demo/REPORT.md with the tables and pictures
+
+The demo's objects and scenes come from seed 1 (``configs/data/demo.yaml``); the shipped
+model was trained on seed-0 objects of the train split and seed-0 train scenes, so every
+object and scene of the demo is new to it.
 
 Rerunning skips finished stages (each leaves a marker under ``<out>/.done/``); an
 interrupted stage resumes where its command resumes (generation, training from
@@ -48,6 +55,7 @@ class DemoConfig:
     train_epochs: int = 30
     grasp_scenes: int = 1
     baseline: bool = True
+    shipped_model: str | None = "ffb6d_8obb_tabletop"
     overrides: dict = field(default_factory=dict)
 
     @classmethod
@@ -176,6 +184,21 @@ class Demo:
                                            "--views", "top-down", "--out", str(twins)))
         self.grasp_via("baseline grasp", twins, self.out / "baseline" / "grasp")
 
+    def shipped(self) -> None:
+        """The shipped model through the same evaluation, reconstruction and grasps."""
+        from posenet.shipped import resolve_model
+
+        model = str(resolve_model(self.cfg.shipped_model))
+        out = self.out / "shipped"
+        self.run("shipped infer", self.py("posenet", "infer", "--model", model, "--frames", str(self.dataset / "test"),
+                                          "--out", str(out / "predictions" / "pred")))
+        self.run("shipped evaluate", self.py("posenet", "evaluate", str(out / "predictions" / "pred"), "--iou",
+                                             "exact,nocs", "--out", str(out / "eval" / "pred")))
+        self.run("shipped recon", self.py("recon", "--frames", str(self.dataset / "test"), "--checkpoint", model,
+                                          "--config", self.cfg.recon_config, "--views", "top-down", "--out",
+                                          str(out / "recon")))
+        self.grasp_via("shipped grasp", out / "recon", out / "grasp")
+
     def report(self) -> None:
         from scripts.demo_report import write_report
 
@@ -186,6 +209,8 @@ class Demo:
         stages = ["data", "train", "predict", "evaluate", "export", "recon", "grasp"]
         if self.cfg.baseline:
             stages.append("baseline")
+        if self.cfg.shipped_model:
+            stages.append("shipped")
         for name in stages:
             self.stage(name, getattr(self, name))
         self.report()

@@ -103,17 +103,44 @@ def _csv_rows(path: Path) -> dict[str, dict[str, float]]:
     return {r.pop("iou_mode"): {k: float(v) for k, v in r.items()} for r in rows}
 
 
+def _map_bullet(path: Path, title: str) -> str:
+    if not path.is_file():
+        return f"- Pose mAP, {title}: missing"
+    rows = _csv_rows(path)
+    parts = [f"{mode} IoU50 {r['iou50'] * 100:.1f} %, 10°5cm {r['10deg5cm'] * 100:.1f} %" for mode, r in rows.items()]
+    return f"- Pose mAP, {title}: " + "; ".join(parts)
+
+
+def shipped_vs_demo(out: Path) -> list[str]:
+    """Markdown table: the demo's own short-trained network beside the shipped model, on the
+    same test views, twins and grasps (empty when the shipped stage did not run)."""
+    ship = out / "shipped"
+    if not ship.is_dir():
+        return []
+
+    def cells(root: Path) -> list[str]:
+        ev = root / "eval" / "pred" / "summary.csv"
+        rows = _csv_rows(ev) if ev.is_file() else {}
+        maps = [f"{rows[m][k] * 100:.1f}" if m in rows else "–" for m in ("exact", "nocs")
+                for k in ("iou50", "10deg5cm")]
+        rs = root / "recon" / "summary.json"
+        cd = json.loads(rs.read_text())["summary"].get("scene_chamfer_mm_mean") if rs.is_file() else None
+        gs = root / "grasp" / "summary.json"
+        g = json.loads(gs.read_text()) if gs.is_file() else None
+        return [*maps, _mm(cd), f"{g['n_success']} of {g['n_attempts']}" if g else "–"]
+
+    md = ["| network | exact IoU50 | exact 10°5cm | NOCS IoU50 | NOCS 10°5cm | twin scene CD (mm) | grasps via the twin |",
+          "|---|---:|---:|---:|---:|---:|---:|"]
+    md.append("| the demo's own (minutes of training, this run) | " + " | ".join(cells(out)) + " |")
+    md.append("| shipped (`models/`, trained on the 80 benchmark train scenes) | " + " | ".join(cells(ship)) + " |")
+    return md
+
+
 def at_a_glance(out: Path) -> list[str]:
     """Headline figures of the run, one bullet each ("missing" where a stage left nothing)."""
     md = []
     for kind, title in (("pred", "predicted segmentation"), ("gtseg", "GT segmentation")):
-        path = out / "eval" / kind / "summary.csv"
-        if path.is_file():
-            rows = _csv_rows(path)
-            parts = [f"{mode} IoU50 {r['iou50'] * 100:.1f} %, 10°5cm {r['10deg5cm'] * 100:.1f} %" for mode, r in rows.items()]
-            md.append(f"- Pose mAP, {title}: " + "; ".join(parts))
-        else:
-            md.append(f"- Pose mAP, {title}: missing")
+        md.append(_map_bullet(out / "eval" / kind / "summary.csv", title))
     rs = out / "recon" / "summary.json"
     if rs.is_file():
         summ = json.loads(rs.read_text())["summary"]
@@ -132,6 +159,13 @@ def at_a_glance(out: Path) -> list[str]:
         md.append(f"- Grasps through the twin, judged in the original scene: {g['n_success']} of {g['n_attempts']}")
     else:
         md.append("- Grasps: missing")
+    ship = out / "shipped"
+    if ship.is_dir():  # the demo's optional shipped-model stage
+        md.append(_map_bullet(ship / "eval" / "pred" / "summary.csv", "the shipped model, predicted segmentation"))
+        gs = ship / "grasp" / "summary.json"
+        if gs.is_file():
+            g = json.loads(gs.read_text())
+            md.append(f"- Grasps through the shipped model's twin: {g['n_success']} of {g['n_attempts']}")
     base = out / "baseline" / "grasp" / "summary.json"
     if base.is_file():  # the demo's optional comparison stage
         b = json.loads(base.read_text())
@@ -189,9 +223,14 @@ def write_report(
     pics.mkdir(parents=True, exist_ok=True)
     md = ["# Demo report", "", "The whole chain on the embedded procedural default (`make demo`).", ""]
     md += ["## At a glance", "", *at_a_glance(out), "",
-           "These come from a few minutes of training on a few hundred frames: they show that "
-           "every stage runs and feeds the next, not what the method achieves. "
-           "`benchmarks/BENCHMARKS.md` has the measured figures of longer runs.", ""]
+           "The demo's own network comes from a few minutes of training on a few hundred frames: it "
+           "shows that every stage runs and feeds the next. The shipped model (`models/`, trained about an hour "
+           "on the benchmark scenes; none of the demo's objects or scenes among them) shows what the "
+           "pipeline does with a better network. `benchmarks/BENCHMARKS.md` has the measured figures.", ""]
+    versus = shipped_vs_demo(out)
+    if versus:
+        md += ["Both networks on the same test views, twins from the top-down view, the same grasps:", "",
+               *versus, ""]
     md += ["## Stage times", "", *stage_table(times, reused)]
     n_frames = {s: len(list((dataset / s).rglob("*_meta.json"))) for s in ("train", "test")}
     md += ["", "## Dataset", "", f"- frames: {n_frames['train']} train, {n_frames['test']} test "
@@ -232,6 +271,19 @@ def write_report(
             embedded(baseline.read_text()),
             "",
         ]
+    ship = out / "shipped"
+    if ship.is_dir():
+        md += ["## The shipped model on the same test views", ""]
+        summary = ship / "eval" / "pred" / "summary.md"
+        md += [embedded(summary.read_text()), ""] if summary.exists() else ["(mAP missing)", ""]
+        rs = ship / "recon" / "summary.json"
+        md += ["### Its twins (top-down view)", ""]
+        md += [*recon_tables(json.loads(rs.read_text())), ""] if rs.exists() else ["(missing)", ""]
+        for png in sorted((ship / "recon").glob("*.png")):
+            md += [f"![original (left) and twin (right), shipped model]({_rel(png, out)})", ""]
+        gs = ship / "grasp" / "summary.md"
+        md += ["### Grasps through its twins", ""]
+        md += [embedded(gs.read_text()), ""] if gs.exists() else ["(missing)", ""]
     path = out / "REPORT.md"
     write_text_atomic(path, "\n".join(md))
     return path

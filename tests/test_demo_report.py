@@ -81,3 +81,25 @@ def test_report_is_written_when_every_stage_left_nothing(tmp_path: Path):
     text = path.read_text()
     assert "(missing)" in text and "frame picture failed" in text
     assert "| **total** | **1** |" in text
+
+
+def test_shipped_model_sits_beside_the_demo_network(tmp_path: Path):
+    """With a shipped stage, the headline and the side-by-side table read both networks' files."""
+    from scripts.demo_report import shipped_vs_demo
+
+    assert shipped_vs_demo(tmp_path) == []  # no shipped stage: no table
+    header = "iou_mode,iou25,iou50,iou75,5deg2cm,5deg5cm,10deg2cm,10deg5cm,10deg10cm\n"
+    for root, (iou50, deg) in ((tmp_path, (0.25, 0.1)), (tmp_path / "shipped", (0.75, 0.6))):
+        (root / "eval" / "pred").mkdir(parents=True)
+        (root / "eval" / "pred" / "summary.csv").write_text(
+            header + f"exact,0.5,{iou50},0.0,0.0,0.1,0.1,{deg},0.2\nnocs,0.6,{iou50 + 0.1},0.0,0.0,0.1,0.1,{deg},0.2\n")
+        (root / "grasp").mkdir()
+        (root / "grasp" / "summary.json").write_text(json.dumps({"n_success": int(deg * 10), "n_attempts": 7}))
+    (tmp_path / "shipped" / "recon").mkdir()
+    (tmp_path / "shipped" / "recon" / "summary.json").write_text(json.dumps(_recon_summary()))
+    table = shipped_vs_demo(tmp_path)
+    assert table[2] == "| the demo's own (minutes of training, this run) | 25.0 | 10.0 | 35.0 | 10.0 | – | 1 of 7 |"
+    assert table[3] == "| shipped (`models/`, trained on the 80 benchmark train scenes) | 75.0 | 60.0 | 85.0 | 60.0 | 12.3 | 6 of 7 |"
+    glance = "\n".join(at_a_glance(tmp_path))
+    assert "the shipped model, predicted segmentation: exact IoU50 75.0 %" in glance
+    assert "Grasps through the shipped model's twin: 6 of 7" in glance

@@ -1,6 +1,8 @@
 # Small enough for CI and `make demo`: a tenth of the object database, a few scenes and
 # views; same pipeline and formats as configs/data/tabletop.yaml.
-seed: 0
+# Seed 1, not the benchmark's 0: the shipped model (models/) was trained on seed-0 objects and
+# scenes, so the demo's objects and scenes are all new to it.
+seed: 1
 objects:
   counts_scale: 0.1
 sampler:
