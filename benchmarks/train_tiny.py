@@ -76,6 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--name", default=None, help="preset name in the results (default: the config's stem)")
     ap.add_argument("--out", type=Path, default=None, help="run folder (default: the config's default_root_dir)")
     ap.add_argument("--skip-fit", action="store_true", help="evaluate the existing last.ckpt only")
+    ap.add_argument("--ckpt", type=Path, default=None,
+                    help="with --skip-fit: evaluate this checkpoint of the run instead of last.ckpt "
+                         "(e.g. the shipped run's step checkpoint that ends the tiny preset's schedule)")
     ap.add_argument("--resume", action="store_true", help="continue the fit from last.ckpt (its time budget included)")
     ap.add_argument("--export", type=Path, default=None, help="also copy the exported bundle here (e.g. models/NAME.pt)")
     ap.add_argument("--result", type=Path, default=None,
@@ -103,6 +106,11 @@ def main(argv: list[str] | None = None) -> int:
     log = out / "train_tiny.log"
     fit_s = None
     last = ckpt_dir / "last.ckpt"
+    if args.ckpt is not None:
+        if not args.skip_fit:
+            print("error: --ckpt needs --skip-fit (it names a checkpoint of a finished run)", file=sys.stderr)
+            return 2
+        last = args.ckpt
     if not args.skip_fit:
         resume = ["--ckpt_path", str(last)] if args.resume and (REPO / last).is_file() else []
         fit_s = run([*py, "fit", *cfg_arg, *resume], log)
@@ -113,12 +121,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if fit_s is None:
         fit_s = _earlier_fit_seconds(REPO / out, REPO / last)
-    results = out / "test_results"
+    results = out / ("test_results" if args.ckpt is None else f"test_results_{name}")
     pred_s = run([*py, "predict", *cfg_arg, "--ckpt_path", str(last), "--results.output_dir", str(results),
                   "--trainer.logger", "false"], log)
     for variant in ("pred", "gtseg"):
-        run([*py, "evaluate", str(results / variant), "--iou", "exact,nocs", "--out", str(out / f"eval_{variant}")], log)
-    bundle = out / "model.pt"
+        run([*py, "evaluate", str(results / variant), "--iou", "exact,nocs", "--out", str(out / f"eval_{variant}" if args.ckpt is None else out / f"eval_{name}_{variant}")], log)
+    bundle = out / ("model.pt" if args.ckpt is None else f"model_{name}.pt")
     run([*py, "export", "--ckpt", str(last), "--out", str(bundle)], log)
 
     import numpy as np
@@ -194,6 +202,12 @@ def main(argv: list[str] | None = None) -> int:
         f"half cycle {cfg['model'].get('cycle_step_size')} steps) like FFB6D's (1e-5..1e-3, three cycles), "
         f"{cfg['trainer']['max_epochs']} epochs within the {cfg['trainer']['max_time']} time budget.",
     ]
+    if args.ckpt is not None:
+        lines += ["", f"The weights are the step-{steps} checkpoint `{args.ckpt}` of the longer run in `{out}`, "
+                  "whose config differs from this one only in its budget, epochs, paths and that step checkpoint "
+                  "(`tests/posenet/test_cli.py::test_shipped_config_is_the_tiny_run_continued`): same seed, data "
+                  f"order and schedule, so its state at step {steps} is this preset's end state; the wall time is "
+                  "the longer run's up to that checkpoint."]
     if fps_line:
         lines += ["", fps_line]
     shipped = bundle
@@ -205,7 +219,9 @@ def main(argv: list[str] | None = None) -> int:
         shutil.copyfile(REPO / bundle, tmp)
         tmp.replace(REPO / args.export)
         shipped = args.export
-    lines += ["", f"Reports: `{out}/eval_pred/summary.md`, `{out}/eval_gtseg/summary.md`; bundle `{shipped}`."]
+    evals = "eval" if args.ckpt is None else f"eval_{name}"
+    lines += ["", f"Reports: `{out}/{evals}_pred/summary.md`, `{out}/{evals}_gtseg/summary.md`; bundle `{shipped}`"
+              + ("." if args.ckpt is None else f", from `{args.ckpt}`.")]
     text = "\n".join(lines) + "\n"
     write_text_atomic(result_md, text)
     payload = {**figures, "frames": n_frames, "train_minutes": None if fit_s is None else round(fit_s / 60, 1),
