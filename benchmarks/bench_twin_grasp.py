@@ -23,7 +23,8 @@ Variants:
 * ``planes``: the plane-based baseline of 3.2.1 on ground-truth segmentation (its pose is its
   own; thesis 65.01 % on its 50 scenes).
 
-Attempts are kept under ``cache/twin_grasp/<variant>/`` (a rerun resumes); writes
+Attempts are kept under ``cache/twin_grasp/first<N>/<variant>[@<bundle stem>]/`` (a rerun
+resumes; another bundle gets its own folder); writes
 ``benchmarks/results/twin_grasp.md``.
 """
 
@@ -117,9 +118,11 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     load0 = os.getloadavg()[0]
     for v in variants:
-        recon, t_recon = reconstruct(v, frames, args.bundle.resolve(), root / v / "twins")
-        summary = run_benchmark([f / "scene.json" for f in folders], "recon", config, root / v / "grasp",
-                                twins=root / v / "twins", progress=True)
+        # Twins and attempts of a network variant belong to its bundle: another bundle starts afresh.
+        work = root / (f"{v}@{args.bundle.stem}" if VARIANTS[v][2] else v)
+        recon, t_recon = reconstruct(v, frames, args.bundle.resolve(), work / "twins")
+        summary = run_benchmark([f / "scene.json" for f in folders], "recon", config, work / "grasp",
+                                twins=work / "twins", progress=True)
         rows.append((v, recon, summary, t_recon))
     load1 = os.getloadavg()[0]
 
@@ -157,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "Setup differences: the thesis's twins came from the full FFB6D-8OBB trained on its SAPIEN "
         "dataset (ShapeNet models, 30 test scenes) and the plane baseline was run on its 50 grasp scenes; "
-        "ours use the tiny network of `benchmarks.train_tiny` (23 min on a CPU) and procedural models. "
+        f"ours use the network `{args.bundle.name}` (see its section in this file) and procedural models. "
         "Without the refinement, twins built from tilted pose estimates topple in the twin itself, which "
         "fails the attempt there (counted as collision_on_approach: a neighbour falls). The oracle twin "
         "(`benchmarks/results/grasp_oracle_contact_patch.md`) is the upper bound of the approach.",
