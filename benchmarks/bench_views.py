@@ -224,19 +224,25 @@ def run(results: Path) -> str:
     lines += [
         "",
         "Setup differences: the thesis's network is the full FFB6D-8OBB trained on its SAPIEN dataset "
-        "(ShapeNet models); ours is the tiny preset trained 23 min on a CPU on procedural models (31 of the 1201 views "
-        "per training scene, so 80 top-down frames of 2480), so absolute values are far apart.",
+        f"(ShapeNet models); ours is the network whose results are `{_short(results)}` (its training is in its own "
+        "section), trained on a CPU on procedural models (31 of the 1201 views per training scene, so 80 top-down "
+        "frames of 2480, drawn more often in training), so absolute values are far apart.",
         "",
     ]
     return "\n".join(lines)
 
 
+def _short(path: Path) -> str:
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", type=Path, default=DEFAULT_RESULTS, help="folder of per-frame result JSONs")
+    parser.add_argument("--out", type=Path, default=RESULT, help="Markdown section to write")
     args = parser.parse_args(argv)
     text = run(args.results.resolve())
-    write_text_atomic(RESULT, text)
+    write_text_atomic(args.out, text)
     print(text)
     return 0
 

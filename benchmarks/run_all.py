@@ -39,13 +39,22 @@ QUICK = [
     ("posenet", "benchmarks.bench_posenet", []),
     ("planner", "benchmarks.bench_planner", []),
 ]
+SHIPPED = "models/ffb6d_8obb_tabletop.pt"
+TINY_FROM_SHIPPED_RUN = ["--config", "configs/posenet/tiny.yaml", "--name", "tiny", "--skip-fit", "--out",
+                         "outputs/posenet/shipped", "--ckpt", "outputs/posenet/shipped/checkpoints/steps/step0001240.ckpt"]
 LONG = [
-    ("posenet_tiny_result", "benchmarks.train_tiny", []),
+    # The shipped run (<= 2 h); its step-1240 checkpoint is the tiny preset's end state.
+    ("posenet_shipped_result", "benchmarks.train_tiny",
+     ["--config", "configs/posenet/shipped.yaml", "--name", "shipped", "--export", SHIPPED]),
+    ("posenet_tiny_result", "benchmarks.train_tiny", TINY_FROM_SHIPPED_RUN),
     ("posenet_trained", "benchmarks.bench_posenet",
-     ["--bundle", "outputs/posenet/tiny/model.pt", "--frames", "cache/datasets/bench/test", "--sizes", "tiny",
+     ["--bundle", SHIPPED, "--frames", "cache/datasets/bench/test", "--sizes", "tiny",
       "--out", "benchmarks/results/posenet_trained.md"]),
-    ("views", "benchmarks.bench_views", []),
-    ("failures", "benchmarks.bench_failures", ["--bundle", "outputs/posenet/tiny/model.pt"]),
+    ("views", "benchmarks.bench_views", ["--results", "outputs/posenet/shipped/test_results/pred"]),
+    ("failures", "benchmarks.bench_failures", ["--bundle", SHIPPED]),
+    ("failures_tiny", "benchmarks.bench_failures",
+     ["--bundle", "outputs/posenet/shipped/model_tiny.pt", "--out", "benchmarks/results/failures_tiny.md",
+      "--json", "benchmarks/results/failures_tiny.json"]),
     ("recon", "benchmarks.bench_recon", ["--study"]),
     ("grasp", "benchmarks.bench_grasp", []),
     ("grasp_oracle_contact_patch", "benchmarks.bench_grasp", ["--success", "oracle", "--cost", "contact_patch"]),
@@ -54,14 +63,18 @@ LONG = [
      ["--success", "antipodal", "--cost", "contact_patch", "--noisy"]),
     ("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
      ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
-    ("twin_grasp", "benchmarks.bench_twin_grasp", []),
+    ("twin_grasp", "benchmarks.bench_twin_grasp", ["--bundle", "outputs/posenet/shipped/model_tiny.pt"]),
     ("twin_grasp_30", "benchmarks.bench_twin_grasp",
-     ["--scenes", "30", "--variants", "ffb6d,ffb6d+refine,planes", "--result", "benchmarks/results/twin_grasp_30.md"]),
+     ["--scenes", "30", "--variants", "ffb6d,ffb6d+refine,planes", "--bundle", "outputs/posenet/shipped/model_tiny.pt",
+      "--result", "benchmarks/results/twin_grasp_30.md"]),
+    ("twin_grasp_30_shipped", "benchmarks.bench_twin_grasp",
+     ["--scenes", "30", "--variants", "ffb6d+refine", "--bundle", SHIPPED,
+      "--result", "benchmarks/results/twin_grasp_30_shipped.md"]),
 ]
 
 ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_trained", "posenet_tiny_result",
-         "views", "failures",
-         "recon", "twin_grasp", "twin_grasp_30", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
+         "posenet_shipped_result", "views", "failures", "failures_tiny",
+         "recon", "twin_grasp_30_shipped", "twin_grasp", "twin_grasp_30", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
          "grasp_antipodal_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_antipodal_between_fingers",
          "grasp", "planner"]
 
