@@ -1,8 +1,10 @@
 # FFB6D-8OBB, the shipped model (models/ffb6d_8obb_tabletop.pt): the tiny network
-# (FFB6DConfig.tiny()) and every setting of configs/posenet/tiny.yaml, trained for 8 epochs
-# (4960 optimiser steps, four CyclicLR cycles) instead of 2, within 2 hours of wall time on
-# the 2-core benchmark machine. Its first 1240 steps are the tiny preset's whole run: the
-# step checkpoint at step 1240 is the 30-minute result (same seed, data order and schedule).
+# (FFB6DConfig.tiny()) and every setting of configs/posenet/tiny.yaml, trained for 3 epochs
+# (1860 optimiser steps, three CyclicLR cycles as FFB6D) instead of 2, within the 2 hours of
+# wall time allowed on the 2-core benchmark machine (the published run took about an hour:
+# models/ffb6d_8obb_tabletop.md). The learning-rate schedule does not depend on max_epochs,
+# so more epochs continue it cycle by cycle. Its first 1240 steps are the tiny preset's whole
+# run: the step checkpoint at step 1240 is the tiny result (same seed, data order, schedule).
 #   python -m data generate --config configs/data/bench.yaml --out cache/datasets/bench --workers 2
 #   python -m benchmarks.train_tiny --config configs/posenet/shipped.yaml --name shipped \
 #       --export models/ffb6d_8obb_tabletop.pt
@@ -16,7 +18,7 @@ trainer:
   devices: 1
   precision: 32-true
   max_time: "00:02:00:00"   # DD:HH:MM:SS; a final validation and last.ckpt follow the stop
-  max_epochs: 8              # 8 x 620 steps
+  max_epochs: 3              # 3 x 620 steps; every epoch ends a cycle, at the low rate
   check_val_every_n_epoch: 1
   limit_val_batches: 40      # 40 x 4 = 160 of the 330 test frames per epoch (all of them in `test`/`predict`)
   num_sanity_val_steps: 0
@@ -71,7 +73,7 @@ model:
   lr: 0.003
   base_lr: 0.0001
   lr_schedule: cyclic
-  cycle_step_size: 310       # half a cycle, as tiny.yaml: four triangular cycles, ending low at step 4960
+  cycle_step_size: 310       # half a cycle, as tiny.yaml: one triangular cycle per epoch, ending low
 data:
   train_root: cache/datasets/bench/train
   val_root: cache/datasets/bench/test
