@@ -31,6 +31,9 @@ class AugmentConfig:
 
     ``colour``: jitter amplitude (each factor drawn from ``1 +- colour``; 0 off);
     ``roll_deg``: largest camera roll of an ordinary view, degrees (0 off);
+    ``roll_epochs``: ordinary views are rolled only in the first ``roll_epochs`` epochs (None:
+    always); later epochs train on level views, as the test views are (their image "up" is
+    the world's, a cue the network may then use);
     ``full_roll_elevation_deg``: views at least this high above the table (90 = straight
     down) get a roll anywhere in +-180 degrees; above 90 disables it.
     """
@@ -38,6 +41,7 @@ class AugmentConfig:
     colour: float = 0.0
     roll_deg: float = 0.0
     full_roll_elevation_deg: float = 91.0
+    roll_epochs: int | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.colour < 1.0:
@@ -110,14 +114,15 @@ def roll_frame(frame: Frame, angle_rad: float) -> Frame:
     )
 
 
-def augment_frame(frame: Frame, cfg: AugmentConfig, rng: np.random.Generator) -> Frame:
-    """``frame`` with the augmentations of ``cfg`` drawn from ``rng`` (unchanged when off)."""
+def augment_frame(frame: Frame, cfg: AugmentConfig, rng: np.random.Generator, epoch: int = 0) -> Frame:
+    """``frame`` with the augmentations of ``cfg`` drawn from ``rng`` (unchanged when off);
+    ``epoch`` (0-based) decides whether ordinary views still roll (``cfg.roll_epochs``)."""
     if not cfg.enabled:
         return frame
     elevation = camera_elevation_deg(frame.camera_pose)
     if elevation is not None and elevation >= cfg.full_roll_elevation_deg:
         frame = roll_frame(frame, rng.uniform(-math.pi, math.pi))
-    elif cfg.roll_deg > 0:
+    elif cfg.roll_deg > 0 and (cfg.roll_epochs is None or epoch < cfg.roll_epochs):
         frame = roll_frame(frame, math.radians(rng.uniform(-cfg.roll_deg, cfg.roll_deg)))
     if cfg.colour > 0:
         frame = dataclasses.replace(frame, rgb=jitter_colour(frame.rgb, cfg.colour, rng))

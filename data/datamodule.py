@@ -169,7 +169,8 @@ class PoseDataset(Dataset):
         depth = self._depth(frame, rng)
         if not self.deterministic and self.cfg.augment.enabled:
             # Only the depth the network sees is turned with the image.
-            frame = augment_frame(dataclasses.replace(frame, depth=depth, depth_noisy=None), self.cfg.augment, rng)
+            frame = augment_frame(dataclasses.replace(frame, depth=depth, depth_noisy=None), self.cfg.augment, rng,
+                                  epoch=self.epoch)
             depth = frame.depth
         inp = prepare_inputs(frame.rgb, depth, frame.intrinsics, self.cfg.inputs, rng,
                              label_maps=(frame.mask.astype(np.int32),))

@@ -74,3 +74,14 @@ def test_colour_jitter_stays_in_range_and_changes_the_image():
     assert np.array_equal(jitter_colour(rgb, 0.0, np.random.default_rng(1)), rgb)
     with pytest.raises(ValueError, match="colour"):
         AugmentConfig(colour=1.5)
+
+
+def test_ordinary_views_stop_rolling_after_roll_epochs():
+    frame, _ = frame_with_a_marker()
+    side = look_at_opencv(np.array([1.0, 0.0, 1.0]), np.zeros(3))
+    tilted = Frame(**{**frame.__dict__, "camera_pose": side})
+    cfg = AugmentConfig(roll_deg=30.0, roll_epochs=2)
+    assert augment_frame(tilted, cfg, np.random.default_rng(0), epoch=1) is not tilted
+    assert augment_frame(tilted, cfg, np.random.default_rng(0), epoch=2) is tilted
+    top = AugmentConfig(roll_deg=30.0, roll_epochs=2, full_roll_elevation_deg=85.0)
+    assert augment_frame(frame, top, np.random.default_rng(0), epoch=5) is not frame  # top-down views keep turning
