@@ -241,16 +241,18 @@ def _budget_text(max_time: str | None) -> str:
 
 
 def _earlier_fit_seconds(out: Path, last: Path) -> float | None:
-    """Wall time of an earlier fit: from its newest TensorBoard event file's creation
-    (named ``events.out.tfevents.<unix time>...``) to the time ``last.ckpt`` was written."""
-    events = sorted(out.glob("tb/*/events.out.tfevents.*"), key=lambda p: p.stat().st_mtime)
-    if not events:
+    """Wall time of a fit, resumed parts included: from the creation of its first TensorBoard
+    event file (named ``events.out.tfevents.<unix time>...``; a resumed fit adds a new
+    version folder) to the time the checkpoint ``last`` was written."""
+    starts = []
+    for p in out.glob("tb/*/events.out.tfevents.*"):
+        try:
+            starts.append(float(p.name.split(".")[3]))
+        except (IndexError, ValueError):
+            continue
+    if not starts:
         return None
-    try:
-        start = float(events[-1].name.split(".")[3])
-    except (IndexError, ValueError):
-        return None
-    return last.stat().st_mtime - start
+    return last.stat().st_mtime - min(starts)
 
 
 def _count_frames(root: Path) -> int:
