@@ -79,8 +79,8 @@ data:
   foreground_fraction: 0.7   # 70 % of the points from above the table plane (issue 14: few points on small objects)
   augment:
     colour: 0.25             # brightness / contrast / saturation x (1 +- 0.25)
-    roll_deg: 15.0           # camera roll of an ordinary view ...
-    roll_epochs: 2           # ... in the first two epochs only; later ones see level views, as the test does
+    roll_deg: 0.0            # ordinary views stay level, as every test view is; the run with a 15 deg
+                             # roll lost rotation accuracy (exact 10deg5cm 53.3 -> 30.4; suspected, not ablated)
     full_roll_elevation_deg: 70.0   # views this steep or steeper: any roll (no image "up" from above)
   high_view_weight: 3.0      # views >= 75 deg elevation (the twin's top-down one) drawn 3x as often
   high_view_elevation_deg: 75.0
