@@ -21,16 +21,6 @@ from posenet.network.randla import (
 from posenet.network.resnet import BasicBlock, ResNetEncoder
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """One intra-op thread: on a shared 2-core machine, two spinning OpenMP threads that
-    compete with other processes make these small convolutions 10x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.mark.parametrize("B", [1, 2, 3])
 @pytest.mark.parametrize("H,W", [(64, 96), (50, 70)])
 def test_resnet_encoder_shapes(B: int, H: int, W: int) -> None:
@@ -49,12 +39,33 @@ def test_resnet34_parameter_count() -> None:
 
 
 def test_basic_block_starts_as_identity_on_non_negative_input() -> None:
-    # The zero-initialised last BN makes a fresh block the identity (after ReLU).
-    blk = BasicBlock(4, 4)
-    nn_init = ResNetEncoder(width=4, blocks=(1, 1, 1, 1)).layer1[0]
-    x = torch.rand(2, 4, 9, 9)
-    torch.testing.assert_close(nn_init(x), x)
-    assert blk(x).shape == x.shape
+    """ResNetEncoder zero-initialises the last BN (``bn2``) of every residual branch, so each
+    fresh block with an identity shortcut returns its input unchanged when that input is
+    non-negative (the final ReLU keeps it), in training and in eval mode alike."""
+    torch.manual_seed(0)
+    enc = ResNetEncoder(width=4, blocks=(2, 2, 3, 2))
+    identity_blocks = [b for layer in (enc.layer1, enc.layer2, enc.layer3, enc.layer4) for b in layer
+                       if isinstance(b.shortcut, torch.nn.Identity)]
+    assert len(identity_blocks) == 6  # every block but the first of stages 2-4 (they change the width)
+    for blk in identity_blocks:
+        assert torch.count_nonzero(blk.bn2.weight) == 0
+        c = blk.conv1.in_channels
+        # zeros, small and large values, a spatially varying map
+        x = torch.cat([torch.zeros(1, c, 9, 11), 5.0 * torch.rand(2, c, 9, 11)])
+        x[1, :, 3:6, 4:8] = 100.0
+        for train in (True, False):
+            blk.train(train)
+            torch.testing.assert_close(blk(x.clone()), x, rtol=0.0, atol=1e-6)
+    # Whole stages made of such blocks are the identity too.
+    enc.eval()
+    x = torch.rand(2, 4, 9, 11)
+    torch.testing.assert_close(enc.layer1(x), x, rtol=0.0, atol=1e-6)
+    # The property comes from the encoder's init: a bare BasicBlock (bn2 weight 1) is not the
+    # identity, and negative input is clipped by the final ReLU.
+    bare = BasicBlock(4, 4).eval()
+    assert not torch.allclose(bare(x), x, atol=1e-3)
+    neg = -torch.rand(1, 4, 9, 11) - 0.1
+    torch.testing.assert_close(enc.layer1[0](neg), torch.zeros_like(neg))
 
 
 @pytest.mark.parametrize("B", [1, 2])
