@@ -37,14 +37,6 @@ from posenet.voting import VotingConfig
 CLASSES = (6, 3, 5)
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def scene(classes=CLASSES, seed=3):
     """A synthetic frame (batch of 1) with one box per entry of ``classes`` (instance ids 1..)."""
     batch = synthetic_box_batch(1, 120, 160, 2048, n_objects=len(classes), seed=seed)

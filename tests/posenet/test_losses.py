@@ -10,16 +10,6 @@ import torch
 from posenet.losses import PoseLoss, class_counts, focal_loss, inverse_frequency_weights, offset_l1_loss
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """One intra-op thread: on a shared 2-core machine, two spinning OpenMP threads that
-    compete with other processes make small tensor ops 10-100x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def test_focal_loss_hand_values() -> None:
     # Two points, two classes. Logits (0, 0): p = 1/2 for either label.
     # Logits (ln 3, 0): p(class 0) = 3/4.

@@ -14,16 +14,6 @@ SMALL = dict(image_height=48, image_width=64, n_points=1024, resnet_width=8, psp
              rgb_decoder_channels=(16, 8, 8), randla_d_out=(8, 8, 16, 16), head_width=16)
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """One intra-op thread: on a shared 2-core machine, two spinning OpenMP threads that
-    compete with other processes make these small convolutions 10x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def small_batch(B: int, H: int = 48, W: int = 64, N: int = 1024, seed: int = 0) -> dict[str, torch.Tensor]:
     return synthetic_box_batch(B, H, W, N, n_objects=2, seed=seed)
 

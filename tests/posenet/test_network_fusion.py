@@ -11,16 +11,6 @@ from posenet.network.fusion import BidirectionalFusion, fusion_links
 from posenet.network.synthetic import synthetic_box_batch
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """One intra-op thread: on a shared 2-core machine, two spinning OpenMP threads that
-    compete with other processes make small tensor ops 10-100x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def brute_force_links(xyz_map: np.ndarray, stride: int, points: np.ndarray, k: int):
     """For one sample: the stride grid by explicit (v, u) loops, then exhaustive search."""
     _, H, W = xyz_map.shape

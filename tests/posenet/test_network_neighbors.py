@@ -19,16 +19,6 @@ from posenet.network.neighbors import (
 from posenet.network.resnet import ResNetEncoder
 
 
-@pytest.fixture(autouse=True)
-def _single_thread():
-    """One intra-op thread: on a shared 2-core machine, two spinning OpenMP threads that
-    compete with other processes make small tensor ops 10-100x slower."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def brute_knn(query: np.ndarray, ref: np.ndarray, k: int, valid: np.ndarray | None = None):
     """Sorted distances (Q, k) and the distance matrix (float64), one query at a time."""
     d = np.sqrt(((query[:, None, :] - ref[None, :, :]) ** 2).sum(-1))
