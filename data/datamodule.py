@@ -44,6 +44,7 @@ from data.sampling import InputConfig, prepare_inputs
 log = logging.getLogger(__name__)
 
 DepthSource = Literal["clean", "noisy", "simkinect"]
+MugYaw = Literal["label", "view"]
 
 
 @dataclass(frozen=True)
@@ -54,9 +55,11 @@ class SampleConfig:
     max_instances: int = 16
     depth: DepthSource = "clean"
     augment: AugmentConfig = AugmentConfig()
+    mug_yaw: MugYaw = "label"
 
 
-def view_canonical_sRT(sRT: np.ndarray, class_id: int, handle_visible: bool) -> np.ndarray:
+def view_canonical_sRT(sRT: np.ndarray, class_id: int, handle_visible: bool,
+                       mug_yaw: MugYaw = "label") -> np.ndarray:
     """The training-target pose of a symmetric object, its free rotation about canonical y
     fixed by the view.
 
@@ -66,7 +69,11 @@ def view_canonical_sRT(sRT: np.ndarray, class_id: int, handle_visible: bool) -> 
     direction to the camera projected off ``y``: symmetric bodies get ``z = u`` (their x and
     z extents are equal); a mug with a hidden handle gets its handle axis ``x = -u`` (a
     handle the camera cannot see points away from it). Other poses are returned unchanged.
+    ``mug_yaw="view"`` gives every mug that hidden-handle target, its handle visible or not
+    (see :class:`PoseDataModule`).
     """
+    if mug_yaw == "view" and class_id == MUG_CLASS_ID:
+        handle_visible = False
     if not is_symmetric(class_id, handle_visible):
         return sRT
     sR, t = sRT[:3, :3], sRT[:3, 3]
@@ -89,11 +96,11 @@ def view_canonical_sRT(sRT: np.ndarray, class_id: int, handle_visible: bool) -> 
 
 
 def instance_targets(frame: Frame, inst_labels: np.ndarray, xyz: np.ndarray,
-                     max_instances: int) -> dict[str, np.ndarray]:
+                     max_instances: int, mug_yaw: MugYaw = "label") -> dict[str, np.ndarray]:
     """Per-point semantic labels and offsets plus padded GT poses of one frame.
 
     ``inst_labels`` (N,) are the instance ids of the sampled points, ``xyz`` (N, 3) their
-    camera-frame positions (metres).
+    camera-frame positions (metres); ``mug_yaw`` as :func:`view_canonical_sRT`.
     """
     n = len(inst_labels)
     labels = np.zeros(n, dtype=np.int64)
@@ -117,7 +124,7 @@ def instance_targets(frame: Frame, inst_labels: np.ndarray, xyz: np.ndarray,
             continue
         labels[sel] = inst.class_id
         inst_out[sel] = inst.instance_id
-        target = view_canonical_sRT(inst.sRT, inst.class_id, inst.handle_visible)
+        target = view_canonical_sRT(inst.sRT, inst.class_id, inst.handle_visible, mug_yaw)
         corners = (target[:3, :3] @ box_corners(inst.scales).T).T + target[:3, 3]
         ctr[sel] = xyz[sel] - inst.sRT[:3, 3]
         kp[sel] = xyz[sel][:, None, :] - corners[None, :, :]
@@ -177,7 +184,7 @@ class PoseDataset(Dataset):
         inst = inp.pop("label_maps")[0]
         inp.pop("valid")
         sample: dict[str, Any] = {k: torch.from_numpy(v) for k, v in inp.items()}
-        targets = instance_targets(frame, inst, inp["cloud"][:, :3], self.cfg.max_instances)
+        targets = instance_targets(frame, inst, inp["cloud"][:, :3], self.cfg.max_instances, self.cfg.mug_yaw)
         sample.update({k: torch.from_numpy(v) for k, v in targets.items()})
         sample["frame_id"] = f"{self.frames.refs[i].name}"
         sample["frame_index"] = i
@@ -218,6 +225,12 @@ class PoseDataModule(L.LightningDataModule):
         high_view_weight, high_view_elevation_deg: training frames whose camera is at least
             ``high_view_elevation_deg`` above the table are drawn ``high_view_weight`` times
             as often (1 = uniform shuffling); the twin is built from the top-down view.
+        mug_yaw: the yaw of a mug's keypoint targets in training. ``label``: its labelled
+            handle direction where the handle is visible, the view-canonical one (handle
+            pointing away from the camera) where it is hidden (NOCS, the thesis). ``view``:
+            the view-canonical one for every mug, for a network too coarse to see the handle
+            (160x120): corner targets that follow a yaw it cannot see average out to a box
+            far too narrow. Validation and test keep the labelled poses either way.
     """
 
     def __init__(
@@ -237,6 +250,7 @@ class PoseDataModule(L.LightningDataModule):
         augment: AugmentConfig = AugmentConfig(),
         high_view_weight: float = 1.0,
         high_view_elevation_deg: float = 75.0,
+        mug_yaw: MugYaw = "label",
         batch_size: int = 4,
         eval_batch_size: int | None = None,
         num_workers: int = 2,
@@ -247,10 +261,12 @@ class PoseDataModule(L.LightningDataModule):
         self.save_hyperparameters()
         if not high_view_weight > 0:
             raise ValueError(f"PoseDataModule: high_view_weight must be > 0, got {high_view_weight}")
+        if mug_yaw not in ("label", "view"):
+            raise ValueError(f"PoseDataModule: mug_yaw must be 'label' or 'view', got {mug_yaw!r}")
         inputs = InputConfig(image_size=tuple(image_size), n_points=n_points,  # type: ignore[arg-type]
                              foreground_fraction=foreground_fraction)
         augment = augment if isinstance(augment, AugmentConfig) else AugmentConfig(**dict(augment))
-        self.train_cfg = SampleConfig(inputs, max_instances, depth, augment)
+        self.train_cfg = SampleConfig(inputs, max_instances, depth, augment, mug_yaw)
         self.eval_cfg = SampleConfig(inputs, max_instances, eval_depth)
         self.datasets: dict[str, Dataset] = {}
 

@@ -84,6 +84,9 @@ data:
     full_roll_elevation_deg: 70.0   # views this steep or steeper: any roll (no image "up" from above)
   high_view_weight: 3.0      # views >= 75 deg elevation (the twin's top-down one) drawn 3x as often
   high_view_elevation_deg: 75.0
+  mug_yaw: view              # mug corner targets take their yaw from the view, handle seen or not: at 160x120 the
+                             # network cannot find the handle (yaw error median 98 deg), and targets that follow it are
+                             # the suspected cause of mug boxes 0.28 as wide as the truth
 checkpoint:
   dirpath: outputs/posenet/tiny/checkpoints
   monitor: val/exact/10deg5cm

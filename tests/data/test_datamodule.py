@@ -101,6 +101,23 @@ def test_asymmetric_targets_are_unchanged():
     assert view_canonical_sRT(sRT, 6, True) is sRT
 
 
+def test_mug_yaw_from_the_view_ignores_a_visible_handle():
+    """``mug_yaw="view"``: a mug's target yaw is fixed by the view whichever way its handle
+    turns (the hidden-handle target), so two spun copies get the same corners; bottles and
+    the labelled mode are untouched."""
+    R = rot_x(0.6) @ rot_y(0.2)
+    base = make_sRT(R, [0.05, -0.02, 0.7], 0.2)
+    spun = make_sRT(R @ rot_y(1.9), [0.05, -0.02, 0.7], 0.2)
+    a = view_canonical_sRT(base, 6, True, mug_yaw="view")
+    np.testing.assert_allclose(a, view_canonical_sRT(spun, 6, True, mug_yaw="view"), atol=1e-12)
+    np.testing.assert_allclose(a, view_canonical_sRT(base, 6, False), atol=1e-12)
+    assert view_canonical_sRT(base, 6, True, mug_yaw="label") is base
+    np.testing.assert_allclose(view_canonical_sRT(base, 1, True, mug_yaw="view"),
+                               view_canonical_sRT(base, 1, True), atol=1e-12)
+    with pytest.raises(ValueError, match="mug_yaw"):
+        PoseDataModule(mug_yaw="handle")  # type: ignore[arg-type]
+
+
 def test_augmented_training_samples_keep_votes_on_their_objects(tiny_dataset):
     """Camera roll and colour jitter move labels with pixels: every object's centre votes
     still land on its (rolled) centre, and evaluation samples are never augmented."""
