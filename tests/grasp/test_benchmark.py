@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from data.conventions import UPRIGHT
 from data.scene_spec import PlacedObject, SceneSpec
@@ -38,9 +39,62 @@ def test_default_config_file_spells_out_the_defaults():
     assert cfg.success.min_rise_m == 0.1 and cfg.success.tilt_limit_deg == 18.0
 
 
-def test_every_config_file_loads():
-    for path in sorted((ROOT / "configs/grasp").glob("*.yaml")):
-        assert isinstance(load_config(path), GraspConfig), path
+def plain(value):
+    """Tuples (nested too) as lists, for comparing loaded values with YAML ones."""
+    return [plain(v) for v in value] if isinstance(value, list | tuple) else value
+
+
+def assert_carries(obj, raw: dict, default, where: str) -> int:
+    """Every value ``raw`` (a YAML section) sets is in the dataclass ``obj``, and every field
+    the section leaves out has ``default``'s value. Returns how many values ``raw`` set."""
+    assert dataclasses.is_dataclass(obj), where
+    assert set(raw) <= {f.name for f in dataclasses.fields(obj)}, where
+    n = 0
+    for f in dataclasses.fields(obj):
+        got, path = getattr(obj, f.name), f"{where}.{f.name}"
+        if f.name not in raw:
+            assert got == getattr(default, f.name), path
+        elif isinstance(raw[f.name], dict) and dataclasses.is_dataclass(got):
+            n += assert_carries(got, raw[f.name], getattr(default, f.name), path)
+        else:
+            assert plain(got) == raw[f.name], (path, got, raw[f.name])
+            n += 1
+    return n
+
+
+def set_leaves(raw: dict, prefix: str = "") -> dict:
+    """``{"a.b.c": value}`` of every value a YAML mapping sets."""
+    out = {}
+    for key, value in raw.items():
+        if isinstance(value, dict):
+            out.update(set_leaves(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def leaf(obj, dotted: str):
+    for name in dotted.split("."):
+        obj = getattr(obj, name)
+    return plain(obj)
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "configs/grasp").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_config_file_loads(path):
+    """Each file, read by the benchmark's loader, gives a GraspConfig that holds every value the
+    file sets (and the defaults elsewhere); a file other than default.yaml changes every value
+    it names (a line repeating a default would be dead), so it loads to another config."""
+    raw = yaml.safe_load(path.read_text()) or {}
+    cfg = load_config(path)
+    assert isinstance(cfg, GraspConfig)
+    default = GraspConfig()
+    assert assert_carries(cfg, raw, default, path.name) == len(set_leaves(raw)) > 0
+    if path.name != "default.yaml":
+        for key, value in set_leaves(raw).items():
+            assert value != leaf(default, key), f"{path.name}: {key} = {value!r} is the default"
+        assert cfg != default and cfg.digest() != default.digest()
+    # The same values through the dict reader (the benchmark's other entry point).
+    assert config_from_dict(raw, path.name) == cfg
 
 
 def test_bad_config_keys_and_values_are_named(tmp_path):
