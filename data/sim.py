@@ -22,33 +22,12 @@ import numpy as np
 import sapien
 
 from data.conventions import configure_cpu_vulkan, tilt_deg
+from data.physics import PhysicsConfig
 from data.scene_spec import PlacedObject, SceneSpec
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
     from data.objects.model import Material, ObjectModel, VisualPart
-
-
-@dataclass(frozen=True)
-class PhysicsConfig:
-    """PhysX settings shared by every stage (SI units).
-
-    ``object_friction`` / ``table_friction`` are (static, dynamic) Coulomb coefficients.
-    """
-
-    timestep: float = 1.0 / 240.0
-    solver_position_iterations: int = 20
-    solver_velocity_iterations: int = 2
-    object_friction: tuple[float, float] = (0.6, 0.5)
-    table_friction: tuple[float, float] = (0.6, 0.5)
-    restitution: float = 0.0
-    gravity: tuple[float, float, float] = (0.0, 0.0, -9.81)
-    contact_offset: float = 0.002
-    rest_offset: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not 0 < self.timestep <= 0.05:
-            raise ValueError(f"PhysicsConfig.timestep must be in (0, 0.05] s, got {self.timestep}")
 
 
 @dataclass(frozen=True)
