@@ -114,7 +114,7 @@ def time_method(method: str, paths: list[Path], attempts: int, config) -> dict:
 
 
 def timing_section(args: argparse.Namespace) -> str:
-    from grasp.benchmark import load_config
+    from grasp.config import load_config
 
     config = load_config(args.config)
     paths, where = scene_paths(args.scenes, 3)
@@ -154,7 +154,8 @@ def timing_section(args: argparse.Namespace) -> str:
 
 def success_section(args: argparse.Namespace) -> tuple[str, str]:
     from data.paths import cache_dir
-    from grasp.benchmark import load_config, read_attempts, run_benchmark
+    from grasp.benchmark import read_attempts, run_benchmark
+    from grasp.config import load_config
 
     method = args.success
     config = load_config(args.config).with_overrides(cost=args.cost, noisy=True if args.noisy else None)

@@ -91,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     from benchmarks.machine import cpu_model
-    from grasp.benchmark import load_config, run_benchmark
+    from grasp.benchmark import run_benchmark
+    from grasp.config import load_config
 
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
     unknown = [v for v in variants if v not in VARIANTS]

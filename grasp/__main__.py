@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from grasp.config import METHODS
+
 
 def _add_assets(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="print nothing on success")
@@ -35,10 +37,6 @@ def _run_assets(args: argparse.Namespace) -> int:
     return 0
 
 
-METHODS = ("oracle", "recon", "antipodal")
-"""Kept here, not imported from grasp.benchmark, so that ``assets`` does not load SAPIEN."""
-
-
 def _add_benchmark(parser: argparse.ArgumentParser) -> None:
     from grasp.antipodal import COST_VARIANTS
 
@@ -60,7 +58,8 @@ def _add_benchmark(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_benchmark(args: argparse.Namespace) -> int:
-    from grasp.benchmark import load_config, run_benchmark
+    from grasp.benchmark import run_benchmark
+    from grasp.config import load_config
 
     if args.noisy and args.method != "antipodal":
         raise SystemExit("--noisy applies to the antipodal baseline only")

@@ -15,103 +15,34 @@ cache/datasets/bench --out cache/grasp/oracle`` (see :mod:`grasp.__main__`), or
 * ``<out>/summary.md`` and ``<out>/summary.json``: success rate overall and per category,
   failure reasons, seconds per attempt (mean, median).
 
-Configuration: ``configs/grasp/*.yaml`` -> :class:`GraspConfig` (:func:`load_config`);
-unknown keys are errors naming the file and the key.
+Configuration: ``configs/grasp/*.yaml`` -> :class:`~grasp.config.GraspConfig`
+(:func:`grasp.config.load_config`); the methods are :data:`grasp.config.METHODS`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import glob
-import hashlib
 import json
 import os
 import statistics
 import time
 import traceback
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from data.atomic import write_json_atomic, write_text_atomic
-from data.config import from_dict
 from data.scene_spec import SceneSpec
-from grasp.antipodal import COST_VARIANTS, AntipodalConfig
-from grasp.baselines.antipodal_explore import ExploreConfig
-from grasp.executor import ExecutionConfig, JointTrajectory
-from grasp.planner import PlannerConfig
-from grasp.success import CRASHED, FAILURE_REASONS, GraspOutcome, SuccessConfig
-from grasp.transfer import TwinCloudConfig
-from grasp.world import WorldConfig
-
-METHODS: tuple[str, ...] = ("oracle", "recon", "antipodal")
-
-
-# ============================================================================ configuration
-
-
-@dataclass(frozen=True)
-class GraspConfig:
-    """Everything an attempt depends on; ``configs/grasp/default.yaml`` spells it out.
-
-    ``world`` (physics, friction, robot, settling), ``planner`` (MPlib), ``antipodal``
-    (sampler and cost variant), ``success`` (thesis 2.2.3 thresholds), ``execution``
-    (candidate search, closing, hold), ``twin`` (brute-force sampling of twin models,
-    target matching), ``explore`` (the observation baseline). The planner's
-    ``time_step`` defaults to the physics step, so that no interpolation is needed.
-    """
-
-    world: WorldConfig = field(default_factory=WorldConfig)
-    planner: PlannerConfig = PlannerConfig(time_step=1.0 / 240.0)
-    antipodal: AntipodalConfig = AntipodalConfig()
-    success: SuccessConfig = SuccessConfig()
-    execution: ExecutionConfig = ExecutionConfig()
-    twin: TwinCloudConfig = TwinCloudConfig()
-    explore: ExploreConfig = ExploreConfig()
-
-    def __post_init__(self) -> None:
-        if self.execution.hold_s < self.success.velocity_window_s:
-            raise ValueError(f"GraspConfig: execution.hold_s ({self.execution.hold_s}) must be at least "
-                             f"success.velocity_window_s ({self.success.velocity_window_s})")
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def digest(self) -> str:
-        """Short hash of the configuration (attempts of different configs never mix)."""
-        text = json.dumps(self.to_dict(), sort_keys=True, default=str)
-        return hashlib.sha1(text.encode()).hexdigest()[:12]
-
-    def with_overrides(self, cost: str | None = None, noisy: bool | None = None) -> GraspConfig:
-        """A copy with the antipodal cost variant and/or the noisy-depth flag replaced."""
-        cfg = self
-        if cost is not None:
-            if cost not in COST_VARIANTS:
-                raise ValueError(f"cost must be one of {COST_VARIANTS}, got {cost!r}")
-            cfg = dataclasses.replace(cfg, antipodal=dataclasses.replace(cfg.antipodal, cost=cost))
-        if noisy is not None:
-            cfg = dataclasses.replace(cfg, explore=dataclasses.replace(cfg.explore, noisy_depth=bool(noisy)))
-        return cfg
-
-
-def config_from_dict(raw: dict[str, Any], where: str = "grasp config") -> GraspConfig:
-    return from_dict(GraspConfig, raw or {}, where)
-
-
-def load_config(path: str | os.PathLike[str]) -> GraspConfig:
-    """Read ``configs/grasp/<name>.yaml``; errors name the file and the key."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"grasp config not found: {path}")
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: invalid YAML ({e})") from None
-    return config_from_dict(raw, str(path))
-
+from grasp.config import (  # config_from_dict: tests/grasp/test_benchmark.py imports it from here
+    METHODS,
+    GraspConfig,
+    config_from_dict,  # noqa: F401
+    load_config,
+)
+from grasp.executor import JointTrajectory
+from grasp.success import CRASHED, FAILURE_REASONS, GraspOutcome
 
 # ============================================================================ inputs
 

@@ -38,6 +38,7 @@ import numpy as np
 
 from data.atomic import write_text_atomic
 from grasp.antipodal import AntipodalSampler, GraspCandidate
+from grasp.config import ExecutionConfig, SuccessConfig
 from grasp.gripper import PANDA_GRIPPER, GripperGeometry
 from grasp.planner import STATUS_IK_FAILED, GraspPlanner, Trajectory
 from grasp.robot import FINGER_MAX
@@ -48,7 +49,6 @@ from grasp.success import (
     ApproachState,
     GraspMeasurement,
     GraspOutcome,
-    SuccessConfig,
     measure,
     measure_approach,
 )
@@ -60,78 +60,6 @@ TARGET_CLOUD = "target"
 """Planner cloud name of the target's points (ignored on the approach and the lift)."""
 SCENE_CLOUD = "scene"
 """Planner cloud name of every other object's points."""
-
-
-@dataclass(frozen=True)
-class ExecutionConfig:
-    """How an attempt is searched for and executed (seconds, metres).
-
-    * ``max_candidates``: antipodal candidates planned at most (in cost order).
-    * ``sample_rounds`` / ``min_valid_candidates``: the sampler is run again with the next
-      random seed (new seed points and roll phases) until ``min_valid_candidates`` valid
-      candidates are found or ``sample_rounds`` rounds are done; candidates of all rounds
-      are ranked together. Thin-walled mugs and bowls have few grasps (a finger on each
-      side of the rim), so one round of ``num_seeds`` often finds none.
-    * ``min_alignment``: drop candidates whose mean squared alignment ``(n . y)^2`` of the
-      normals counted by the cost (pad contacts for ``contact_patch``, all points between
-      the fingers for ``between_fingers``) is below this; the cost is a *sum* over points,
-      so without it a pinch across an edge (a can's rim, normals at 45 deg to the closing
-      axis) with many points outranks a clean antipodal grasp. 0.5 (45 deg on average)
-      keeps the normals inside the pads' friction cone (PhysX averages the finger's 2.0 and
-      an object's 0.6: mu 1.3, 52 deg) and admits a bottle's tapered neck. 0 disables it.
-    * ``reject_foreign_between``: drop candidates with points of another object between
-      the fingers (the sampler counts every point there as part of what it grasps: two
-      neighbouring mug walls 5 cm apart look like one graspable wall, and closing squeezes
-      the neighbour along).
-    * ``check_approach_sweep`` / ``sweep_margin``: drop candidates whose open gripper,
-      moved along the approach from the pre-grasp, passes within ``sweep_margin`` of a
-      target point (the planner ignores the target on the approach).
-    * ``check_lift_before``: plan the lift from the predicted grasp configuration before
-      executing a candidate, so that a candidate that could not be lifted is skipped.
-    * ``lift_cloud_resolution``: octree voxel (m) of the other objects' cloud while the
-      lift is planned with the target attached.
-    * ``settle_before_close_s``: hold the grasp pose so that the PD arm catches up.
-    * ``close_speed`` (m/s per finger): the finger target moves from the open position
-      towards 0 at this speed (a real gripper's closing speed); a step target would drive
-      the fingers at up to ~1 m/s, 4 mm per physics step, through a bowl's rim.
-    * ``close_s``: after that ramp the finger target is ``close_target`` (m per finger)
-      until ``close_s`` seconds after closing began. A target below the closed position (0)
-      makes each finger drive squeeze with its force limit
-      (``RobotConfig.gripper_force_limit``) whatever the object's width; a target of 0
-      would squeeze a 9 mm bowl rim with only stiffness x 4.5 mm = 4.5 N.
-    * ``hold_s``: the hold after the lift.
-    """
-
-    max_candidates: int = 20
-    sample_rounds: int = 8
-    min_valid_candidates: int = 20
-    min_alignment: float = 0.5
-    reject_foreign_between: bool = True
-    check_approach_sweep: bool = True
-    sweep_margin: float = 0.002
-    check_lift_before: bool = True
-    lift_cloud_resolution: float = 0.002
-    settle_before_close_s: float = 0.2
-    close_speed: float = 0.1
-    close_s: float = 0.8
-    close_target: float = -0.05
-    hold_s: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("max_candidates", "sample_rounds", "min_valid_candidates"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"ExecutionConfig.{name} must be >= 1, got {getattr(self, name)!r}")
-        if not 0.0 <= self.min_alignment <= 1.0:
-            raise ValueError(f"ExecutionConfig.min_alignment must be in [0, 1], got {self.min_alignment}")
-        if not self.lift_cloud_resolution > 0:
-            raise ValueError(f"ExecutionConfig.lift_cloud_resolution must be positive, got {self.lift_cloud_resolution}")
-        if not self.close_speed > 0:
-            raise ValueError(f"ExecutionConfig.close_speed must be positive, got {self.close_speed}")
-        for name in ("sweep_margin", "settle_before_close_s", "close_s", "hold_s"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"ExecutionConfig.{name} must be >= 0, got {getattr(self, name)!r}")
-        if not -0.2 <= self.close_target <= FINGER_MAX:
-            raise ValueError(f"ExecutionConfig.close_target must be in [-0.2, {FINGER_MAX}] m, got {self.close_target}")
 
 
 # ============================================================================ recorded commands

@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 
 from data.scene_spec import SceneSpec
+from grasp.config import WorldConfig
 from grasp.executor import JointTrajectory, replay
-from grasp.world import GraspWorld, WorldConfig
+from grasp.world import GraspWorld
 
 PHASES = ("start", "close", "end")
 

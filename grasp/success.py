@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from data.conventions import tilt_deg
+from grasp.config import SuccessConfig
 
 if TYPE_CHECKING:
     from grasp.world import GraspWorld
@@ -56,32 +57,6 @@ NOT_IN_TWIN = "not_in_twin"
 CRASHED = "crashed"
 FAILURE_REASONS: tuple[str, ...] = (NO_CANDIDATE, IK_FAILED, PLANNING_FAILED, COLLISION_ON_APPROACH, SLIPPED,
                                     NEIGHBOUR_KNOCKED_OVER, NOT_IN_TWIN, CRASHED)
-
-
-@dataclass(frozen=True)
-class SuccessConfig:
-    """Thresholds of the success test (thesis 2.2.3) and of the failure classification.
-
-    ``min_rise_m`` (m), ``max_linear_speed`` (m/s), ``max_angular_speed`` (rad/s),
-    ``tilt_limit_deg`` (deg): the thesis's conditions; ``velocity_window_s`` (s): the
-    window of the pose-difference velocities. ``approach_push_m`` (m) and
-    ``approach_tilt_deg`` (deg): how much the target or a neighbour may be disturbed
-    before closing before a failure is blamed on the approach.
-    """
-
-    min_rise_m: float = 0.1
-    max_linear_speed: float = 0.1
-    max_angular_speed: float = 0.2
-    tilt_limit_deg: float = 18.0
-    velocity_window_s: float = 0.05
-    approach_push_m: float = 0.02
-    approach_tilt_deg: float = 10.0
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                raise ValueError(f"SuccessConfig.{f.name} must be a positive number, got {v!r}")
 
 
 @dataclass

@@ -26,13 +26,13 @@ id, others by position.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from data.scene_spec import SceneSpec
 from grasp.antipodal import AntipodalConfig, AntipodalSampler, preprocess_cloud
+from grasp.config import GraspConfig, TwinCloudConfig
 from grasp.executor import (
     AttemptResult,
     JointTrajectory,
@@ -49,33 +49,7 @@ from grasp.world import GraspWorld
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
-    from grasp.benchmark import GraspConfig
     from grasp.robot import PandaAssets
-
-
-@dataclass(frozen=True)
-class TwinCloudConfig:
-    """Brute-force sampling of a twin (metres).
-
-    ``surface_points`` samples per object model (cached by the model as
-    ``surface_<n>.npy``); ``table_spacing``: grid step of the table-top points, which cover
-    the objects' footprint grown by ``table_margin``; ``match_distance``: largest xy
-    distance between an original target and its twin object (recon).
-    """
-
-    surface_points: int = 8192
-    table_spacing: float = 0.005
-    table_margin: float = 0.1
-    match_distance: float = 0.05
-
-    def __post_init__(self) -> None:
-        if self.surface_points < 100:
-            raise ValueError(f"TwinCloudConfig.surface_points must be >= 100, got {self.surface_points}")
-        for name in ("table_spacing", "match_distance"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"TwinCloudConfig.{name} must be positive, got {getattr(self, name)!r}")
-        if self.table_margin < 0:
-            raise ValueError(f"TwinCloudConfig.table_margin must be >= 0, got {self.table_margin}")
 
 
 def object_surface(obj, model, n: int) -> tuple[np.ndarray, np.ndarray]:

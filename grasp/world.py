@@ -21,71 +21,18 @@ Frames: world (z up, table top ``z = spec.table.top_z``, metres); the robot base
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from data.conventions import tilt_deg
 from data.scene_spec import SceneSpec
-from data.sim import PhysicsConfig, SimScene, build_scene, new_scene
-from grasp.robot import PandaAssets, PandaRobot, RobotConfig, load_panda
+from data.sim import SimScene, build_scene, new_scene
+from grasp.config import WorldConfig
+from grasp.robot import PandaAssets, PandaRobot, load_panda
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
-
-HOME_QPOS: tuple[float, ...] = (0.0, -0.75, 0.0, -2.3, 0.0, 1.55, 0.785, 0.04, 0.04)
-"""Arm raised, hand pointing down, fingers open: the TCP 0.315 m in front of the base and
-0.5 m above the table, higher than every object and out of the shoulder camera's view
-(the Panda's ``rest_qpos`` puts the hand 0.17 m above the table, inside the clutter)."""
-
-BASE_XYZ: tuple[float, float, float] = (-0.5, 0.0, 0.0)
-"""Robot base of the grasp world: 0.5 m behind the table centre (ManiSkill's -0.615 leaves
-top-down pre-grasps over the far corners of the 0.45 m object region out of reach: 55 of
-75 test poses reachable there, 70 of 75 from here)."""
-
-
-GRIP_FORCE = 40.0
-"""Force limit (N) of each finger drive in the grasp world: the squeeze on a held object
-(the Franka hand grips with 70 N continuous). ManiSkill's 100 N per finger makes PhysX
-jitter light objects in the grasp: a mug and a bottle held 0.2 m up kept rotating at
-0.2-0.4 rad/s, and stood still at 40 N."""
-
-
-def _default_robot() -> RobotConfig:
-    return RobotConfig(base_xyz=BASE_XYZ, rest_qpos=HOME_QPOS, gripper_force_limit=GRIP_FORCE,
-                       shoulder_target=(-BASE_XYZ[0], -BASE_XYZ[1], 0.0))  # base frame: the table centre
-
-
-@dataclass(frozen=True)
-class WorldConfig:
-    """What the grasp world is made of.
-
-    * ``physics``: solver, time step and the object / table friction
-      (:class:`data.sim.PhysicsConfig`); the finger pads' friction is in ``robot``.
-    * ``robot``: the Panda (:class:`grasp.robot.RobotConfig`) at :data:`BASE_XYZ`, gripping
-      with :data:`GRIP_FORCE`; its ``rest_qpos`` is the home pose every attempt starts from.
-    * ``settle_s``: seconds simulated before the attempt (the generator drops objects
-      0.5 mm above the table).
-    * ``ambient_light`` / ``sun_direction`` / ``sun_color``: lighting of rendered worlds.
-    """
-
-    physics: PhysicsConfig = PhysicsConfig()
-    robot: RobotConfig = field(default_factory=_default_robot)
-    settle_s: float = 0.25
-    ambient_light: tuple[float, float, float] = (0.5, 0.5, 0.5)
-    sun_direction: tuple[float, float, float] = (0.3, 0.2, -1.0)
-    sun_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
-
-    def __post_init__(self) -> None:
-        if self.settle_s < 0:
-            raise ValueError(f"WorldConfig.settle_s must be >= 0, got {self.settle_s}")
-
-    @property
-    def settle_steps(self) -> int:
-        return int(math.ceil(self.settle_s / self.physics.timestep - 1e-9))
-
 
 _RENDER_KEEPALIVE: Any = None
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from data.conventions import look_at_opencv, rot_z
 from grasp.antipodal import AntipodalSampler, preprocess_cloud
+from grasp.config import ExploreConfig, GraspConfig
 from grasp.executor import AttemptResult, Executor, PlanningScene, TargetGeometry, grasp_in_world
 from grasp.planner import GraspPlanner
 from grasp.success import NO_CANDIDATE, GraspOutcome
@@ -40,56 +41,10 @@ from grasp.world import GraspWorld
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
     from data.scene_spec import SceneSpec
-    from grasp.benchmark import GraspConfig
     from grasp.robot import PandaAssets
 
 EXPLORE_CLOUD = "observed"
 """Planner cloud name of everything observed, while exploring."""
-
-
-@dataclass(frozen=True)
-class ExploreConfig:
-    """Exploration and observation settings (metres, degrees).
-
-    * ``noisy_depth``: SimKinect noise on every depth image; ``kinect_baseline_m`` times
-      the camera's fx is its focal baseline; ``noise_seed`` seeds it (with the scene,
-      target and view).
-    * ``use_shoulder``: start from the shoulder camera's view.
-    * ``n_views`` gripper-camera views, the camera ``view_distance`` from the target's
-      observed centre, ``view_elevation_deg`` above the horizontal, at azimuths spread
-      over ``view_azimuth_spread_deg`` around the direction from the target to the robot
-      base; ``view_rolls_deg``: camera rolls about its optical axis tried for each view.
-    * ``survey_eye``: where the gripper camera looks from (straight down) when the
-      shoulder camera does not see the target.
-    * ``max_depth``: points farther from the camera are dropped; ``thin_voxel``: each
-      capture keeps one point per cube of this side (m) before fusion.
-    """
-
-    noisy_depth: bool = False
-    kinect_baseline_m: float = 0.075
-    noise_seed: int = 0
-    use_shoulder: bool = True
-    n_views: int = 3
-    view_distance: float = 0.4
-    view_elevation_deg: float = 55.0
-    view_azimuth_spread_deg: float = 90.0
-    view_rolls_deg: tuple[float, ...] = (0.0, 180.0, 90.0, -90.0)
-    survey_eye: tuple[float, float, float] = (0.0, 0.0, 0.75)
-    max_depth: float = 2.0
-    thin_voxel: float = 0.002
-
-    def __post_init__(self) -> None:
-        if self.n_views < 0:
-            raise ValueError(f"ExploreConfig.n_views must be >= 0, got {self.n_views}")
-        if not self.use_shoulder and self.n_views == 0:
-            raise ValueError("ExploreConfig: with use_shoulder false at least one gripper view is needed")
-        for name in ("kinect_baseline_m", "view_distance", "max_depth", "thin_voxel"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"ExploreConfig.{name} must be positive, got {getattr(self, name)!r}")
-        if not 0 < self.view_elevation_deg <= 90:
-            raise ValueError(f"ExploreConfig.view_elevation_deg must be in (0, 90], got {self.view_elevation_deg}")
-        if not self.view_rolls_deg:
-            raise ValueError("ExploreConfig.view_rolls_deg needs at least one roll")
 
 
 @dataclass

@@ -11,7 +11,8 @@ import pytest
 
 from data.conventions import UPRIGHT
 from data.scene_spec import PlacedObject, SceneSpec
-from grasp.baselines.antipodal_explore import ExploreConfig, first_per_cell, tcp_pose_for_camera, view_poses
+from grasp.baselines.antipodal_explore import first_per_cell, tcp_pose_for_camera, view_poses
+from grasp.config import ExploreConfig
 
 
 def test_first_per_cell_matches_a_naive_reference():
@@ -78,7 +79,7 @@ def _isolated(db, model_id: str) -> SceneSpec:
 @pytest.mark.slow
 def test_baseline_explores_fuses_and_grasps_an_isolated_can(small_db):
     from grasp.baselines.antipodal_explore import run_antipodal
-    from grasp.benchmark import GraspConfig
+    from grasp.config import GraspConfig
 
     spec = _isolated(small_db, "can-0001")
     cfg = GraspConfig()

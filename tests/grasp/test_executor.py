@@ -13,8 +13,8 @@ import pytest
 from data.conventions import UPRIGHT
 from data.scene_spec import PlacedObject, SceneSpec
 from grasp.antipodal import AntipodalConfig, AntipodalSampler, GraspCandidate
+from grasp.config import HOME_QPOS, ExecutionConfig, SuccessConfig
 from grasp.executor import (
-    ExecutionConfig,
     Executor,
     JointTrajectory,
     PlanningScene,
@@ -32,12 +32,11 @@ from grasp.planner import STATUS_SUCCESS, GraspPlanner, Trajectory
 from grasp.success import (
     NEIGHBOUR_KNOCKED_OVER,
     GraspOutcome,
-    SuccessConfig,
     judge,
     measure,
     measure_approach,
 )
-from grasp.world import HOME_QPOS, GraspWorld
+from grasp.world import GraspWorld
 
 # ----------------------------------------------------------------------------- interpolation
 
@@ -215,7 +214,7 @@ def _upright(db, category: str, model_id: str, x: float, y: float, instance_id: 
 def test_a_grasp_that_knocks_a_neighbour_over_fails(small_db):
     """Grasp and lift a can, then carry it sideways through a tall bottle: the can is held
     high and still, but the bottle falls, so the attempt fails."""
-    from grasp.benchmark import GraspConfig
+    from grasp.config import GraspConfig
     from grasp.transfer import twin_planning_scene
 
     cfg = GraspConfig()

@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from data.conventions import UPRIGHT, rot_x, rot_z
 from data.scene_spec import PlacedObject, SceneSpec
+from grasp.config import SuccessConfig
 from grasp.success import (
     COLLISION_ON_APPROACH,
     CRASHED,
@@ -18,7 +19,6 @@ from grasp.success import (
     SLIPPED,
     GraspMeasurement,
     GraspOutcome,
-    SuccessConfig,
     judge,
     knocked_over,
     measure,

@@ -37,7 +37,7 @@ def upright(db, category: str, model_id: str, x: float, y: float, yaw: float = 0
 
 @pytest.fixture(scope="module")
 def config():
-    from grasp.benchmark import GraspConfig
+    from grasp.config import GraspConfig
 
     return GraspConfig()
 

@@ -7,10 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from data.sim import PhysicsConfig
+from data.physics import PhysicsConfig
+from grasp.config import HOME_QPOS, WorldConfig
 from grasp.executor import apply_command
 from grasp.robot import RobotConfig
-from grasp.world import HOME_QPOS, GraspWorld, WorldConfig
+from grasp.world import GraspWorld
 
 
 def test_world_holds_the_scene_and_the_robot_at_home(small_db, small_scene):
