@@ -1,4 +1,4 @@
-"""``python -m posenet``: the config files, fast_dev_run of each, predict -> evaluate, resume."""
+"""``python -m posenet``: the config files (as PoseCLI parses them), fast_dev_run of each, predict -> evaluate, resume."""
 
 from __future__ import annotations
 
@@ -6,15 +6,22 @@ import json
 import re
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import lightning as L
 import pytest
 import torch
 import yaml
+from lightning.pytorch.accelerators import CPUAccelerator
+from lightning.pytorch.callbacks import ModelCheckpoint, Timer
+from lightning.pytorch.loggers import TensorBoardLogger
 
+from data.datamodule import PoseDataModule
 from posenet.__main__ import main as posenet_main
-from posenet.cli import PoseCLI
+from posenet.checkpoints import LastCheckpoint
+from posenet.cli import LoggedLearningRate, PoseCLI
+from posenet.module import PoseModule
 from posenet.network import FFB6DConfig
 
 REPO = Path(__file__).resolve().parents[2]
@@ -27,37 +34,129 @@ def load(name: str) -> dict:
     return yaml.safe_load((REPO / "configs" / "posenet" / name).read_text())
 
 
-def test_the_four_configs_exist():
-    assert {p.name for p in CONFIGS} >= {"ffb6d_8obb.yaml", "nocs.yaml", "tiny.yaml", "cluster.yaml"}
+class ParsedCLI(PoseCLI):
+    """``PoseCLI`` that parses a config and builds what ``fit`` would build from it (model,
+    data module, callbacks, logger), all but the Trainer (cluster.yaml asks for 2 nodes of 4
+    GPUs): the Trainer's arguments and callbacks are kept instead."""
+
+    def _instantiate_trainer(self, config: dict, callbacks: list) -> None:
+        self.trainer_config, self.trainer_callbacks = config, callbacks
+        return None
 
 
-def test_config_values_follow_the_thesis_and_ffb6d():
-    tiny = load("tiny.yaml")
-    assert FFB6DConfig.from_dict(tiny["model"]["network"]) == FFB6DConfig.tiny()
-    assert tiny["trainer"]["accelerator"] == "cpu" and tiny["trainer"]["max_time"] == "00:00:30:00"
-    assert tiny["data"]["num_workers"] == 2
-    assert tiny["data"]["train_root"] == "cache/datasets/bench/train"
-    assert tiny["data"]["val_root"] == tiny["data"]["test_root"] == "cache/datasets/bench/test"
-    for name in ("ffb6d_8obb.yaml", "cluster.yaml", "nocs.yaml"):
-        cfg = load(name)
-        assert FFB6DConfig.from_dict(cfg["model"]["network"]) == FFB6DConfig.full(), name
-        m = cfg["model"]
-        assert (m["lr_schedule"], m["lr"], m["base_lr"]) == ("cyclic", 1e-3, 1e-5), name
-        assert (m["seg_weight"], m["kp_weight"], m["ctr_weight"], m["focal_gamma"]) == (2.0, 1.0, 1.0, 2.0)
-        assert cfg["data"]["batch_size"] == 3, name
-        assert cfg["checkpoint"]["save_last"] is False and cfg["checkpoint"]["dirpath"]  # last.ckpt: last_checkpoint
-    full = load("ffb6d_8obb.yaml")
-    assert full["data"]["train_root"] == "cache/datasets/tabletop/train"
-    assert full["data"]["test_root"] == "cache/datasets/tabletop/test"
-    assert full["data"]["depth"] == "noisy" and full["model"]["eval_class_ids"] == [1, 2, 4, 6]
-    nocs = load("nocs.yaml")
-    assert len(nocs["data"]["train_root"]) == 2 and "camera" in nocs["data"]["train_root"][0]
-    assert "real" in nocs["data"]["train_root"][1] and "real/test" in nocs["data"]["test_root"]
-    assert nocs["model"]["eval_class_ids"] == [1, 2, 3, 4, 5, 6] and nocs["data"]["layout"] == "auto"
-    cluster = load("cluster.yaml")["trainer"]
-    assert cluster["strategy"] == "ddp" and cluster["precision"] == "bf16-mixed"
-    assert cluster["sync_batchnorm"] is True and cluster["use_distributed_sampler"] is True
-    assert cluster["num_nodes"] >= 2 and cluster["devices"] >= 1
+@pytest.fixture(scope="module")
+def parsed(tmp_path_factory):
+    """``parsed(name)``: the :class:`ParsedCLI` of ``configs/posenet/<name>``, parsed once per
+    module, in a temporary working folder (the configs name ./outputs paths)."""
+    cache: dict[str, ParsedCLI] = {}
+    cwd = tmp_path_factory.mktemp("parsed")
+
+    def get(name: str) -> ParsedCLI:
+        if name not in cache:
+            with pytest.MonkeyPatch.context() as mp:
+                mp.chdir(cwd)
+                cache[name] = ParsedCLI(args=["--config", str(REPO / "configs" / "posenet" / name)], run=False)
+        return cache[name]
+
+    return get
+
+
+def callback(cli: ParsedCLI, cls: type):
+    (found,) = [c for c in cli.trainer_callbacks if type(c) is cls]
+    return found
+
+
+def schedule(module: PoseModule, total_steps: int):
+    """The CyclicLR that ``configure_optimizers`` builds for a run of ``total_steps`` steps."""
+    module._trainer = types.SimpleNamespace(estimated_stepping_batches=total_steps)
+    try:
+        return module.configure_optimizers()["lr_scheduler"]["scheduler"]
+    finally:
+        module._trainer = None
+
+
+@pytest.mark.parametrize("config", CONFIGS, ids=lambda p: p.stem)
+def test_every_config_parses_to_a_consistent_run(config, parsed):
+    """Every config file goes through PoseCLI's parser to a PoseModule and a PoseDataModule whose
+    inputs are linked from the network config, and the three checkpoint/LR callbacks."""
+    cli = parsed(config.name)
+    net = cli.model.network_config
+    assert isinstance(cli.model, PoseModule) and isinstance(cli.datamodule, PoseDataModule)
+    assert net in (FFB6DConfig.full(), FFB6DConfig.tiny()), config.name
+    inputs = cli.datamodule.train_cfg.inputs
+    assert (inputs.image_size, inputs.n_points) == ((net.image_width, net.image_height), net.n_points)
+    assert cli.datamodule.eval_cfg.inputs.image_size == inputs.image_size
+    ckpt = callback(cli, ModelCheckpoint)
+    assert (ckpt.monitor, ckpt.mode, ckpt.save_last) == ("val/exact/10deg5cm", "max", False)
+    assert callback(cli, LastCheckpoint).dirpath == ckpt.dirpath  # last.ckpt beside the best one
+    assert callback(cli, LoggedLearningRate).logging_interval == "step"
+
+
+@pytest.mark.parametrize("name", ["ffb6d_8obb.yaml", "cluster.yaml", "nocs.yaml"])
+def test_the_full_configs_follow_the_thesis_and_ffb6d(name, parsed):
+    """FFB6D's network, losses and optimiser: FFB6DConfig.full(), 2 x focal (gamma 2) + L1 key
+    points + L1 centres, Adam with CyclicLR triangular 1e-5..1e-3 in three cycles, batch 3."""
+    cli = parsed(name)
+    m, dm = cli.model, cli.datamodule
+    assert m.network_config == FFB6DConfig.full()
+    assert (dm.train_cfg.inputs.image_size, dm.train_cfg.inputs.n_points) == ((640, 480), 12800)
+    assert m.net.num_parameters() > 30e6  # FFB6D: 33.8 M
+    loss = m.loss
+    assert (loss.seg_weight, loss.kp_weight, loss.ctr_weight, loss.gamma) == (2.0, 1.0, 1.0, 2.0)
+    assert loss.class_weights is None and m.hparams.class_weights is None
+    sched = schedule(m, 6000)
+    assert isinstance(sched, torch.optim.lr_scheduler.CyclicLR) and sched.mode == "triangular"
+    assert (sched.base_lrs, sched.max_lrs) == ([1e-5], [1e-3])
+    assert sched.total_size == 2000  # three triangular cycles over the run, as FFB6D
+    assert isinstance(sched.optimizer, torch.optim.Adam)
+    assert (dm.hparams.batch_size, dm.hparams.eval_batch_size) == (3, 3)
+    assert callback(cli, ModelCheckpoint).dirpath.endswith(f"outputs/posenet/{name[:-5]}/checkpoints")
+    t = cli.trainer_config
+    assert t["max_epochs"] == 25 and t["check_val_every_n_epoch"] == 1
+    assert isinstance(t["logger"], TensorBoardLogger)
+    if name == "nocs.yaml":  # CAMERA + REAL train, REAL test, six categories, the recorded depth
+        assert [Path(r).parts[-2:] for r in dm.hparams.train_root] == [("camera", "train"), ("real", "train")]
+        assert Path(dm.hparams.test_root).parts[-2:] == ("real", "test")
+        assert m.hparams.eval_class_ids == [1, 2, 3, 4, 5, 6]
+        assert (dm.train_cfg.depth, dm.eval_cfg.depth, dm.hparams.trust_pickle) == ("clean", "clean", False)
+    else:  # the generated tabletop set, SimKinect depth, the thesis's four categories
+        assert dm.hparams.train_root == "cache/datasets/tabletop/train"
+        assert dm.hparams.val_root == dm.hparams.test_root == "cache/datasets/tabletop/test"
+        assert m.hparams.eval_class_ids == [1, 2, 4, 6]
+        assert (dm.train_cfg.depth, dm.eval_cfg.depth) == ("noisy", "noisy")
+    if name == "cluster.yaml":  # DDP over SLURM nodes, bf16, synchronised BatchNorm
+        assert (t["accelerator"], t["strategy"], t["precision"]) == ("gpu", "ddp", "bf16-mixed")
+        assert t["sync_batchnorm"] is True and t["use_distributed_sampler"] is True
+        assert t["num_nodes"] >= 2 and t["devices"] >= 1
+    else:
+        assert (t["devices"], t["precision"], t["strategy"]) == (1, "32-true", "auto")
+
+
+def test_the_tiny_config_builds_the_cpu_run(parsed, tmp_path, monkeypatch):
+    """tiny.yaml: FFB6DConfig.tiny(), a 30-minute, 2-epoch CPU run of two CyclicLR cycles
+    (1e-4..3e-3, 310 steps up), inverse-frequency class weights, the bench dataset; its
+    Trainer (built for real here) carries the budget, clipping and callbacks."""
+    cli = parsed("tiny.yaml")
+    m, dm = cli.model, cli.datamodule
+    assert m.network_config == FFB6DConfig.tiny()
+    assert (dm.train_cfg.inputs.image_size, dm.train_cfg.inputs.n_points) == ((160, 120), 2048)
+    assert (m.hparams.class_weights, m.hparams.class_weight_power) == ("inverse_frequency", 0.5)
+    sched = schedule(m, 10**9)  # the configured step size, whatever the run length
+    assert (sched.base_lrs, sched.max_lrs, sched.total_size) == ([1e-4], [3e-3], 620)
+    assert (dm.hparams.batch_size, dm.hparams.num_workers) == (4, 2)
+    assert dm.hparams.train_root == "cache/datasets/bench/train"
+    assert dm.hparams.val_root == dm.hparams.test_root == "cache/datasets/bench/test"
+    assert dm.train_cfg.inputs.foreground_fraction == 0.7 and dm.train_cfg.depth == "noisy"
+    assert (dm.train_cfg.augment.colour, dm.train_cfg.augment.roll_deg) == (0.25, 0.0)
+    assert dm.eval_cfg.augment == type(dm.eval_cfg.augment)()  # no augmentation at evaluation
+    monkeypatch.chdir(tmp_path)
+    trainer = PoseCLI._instantiate_trainer(cli, cli.trainer_config, cli.trainer_callbacks)
+    assert isinstance(trainer, L.Trainer) and isinstance(trainer.accelerator, CPUAccelerator)
+    assert (trainer.max_epochs, trainer.gradient_clip_val, trainer.num_sanity_val_steps) == (2, 10.0, 0)
+    assert trainer.precision == "32-true" and trainer.limit_val_batches == 40
+    (timer,) = [c for c in trainer.callbacks if isinstance(c, Timer)]
+    assert timer.time_remaining() == 30 * 60
+    assert trainer.checkpoint_callback is callback(cli, ModelCheckpoint)
 
 
 def test_shipped_config_is_the_tiny_run_continued():
