@@ -114,6 +114,10 @@ def instance_targets(frame: Frame, inst_labels: np.ndarray, xyz: np.ndarray,
     gt_ids = np.zeros(m, dtype=np.int64)
     if len(frame.instances) > m:
         raise ValueError(f"frame {frame.frame_id}: {len(frame.instances)} instances exceed max_instances={m}")
+    unlabelled = sorted(set(np.unique(frame.mask).tolist()) - {0} - {inst.instance_id for inst in frame.instances})
+    if unlabelled:
+        raise ValueError(f"frame {frame.frame_id}: mask instance id(s) {unlabelled} have no label in the frame's "
+                         f"meta (labelled: {sorted(inst.instance_id for inst in frame.instances)})")
     inst_out = np.zeros(n, dtype=np.int64)
     for k, inst in enumerate(frame.instances):
         gt_cls[k], gt_ids[k], gt_handle[k] = inst.class_id, inst.instance_id, inst.handle_visible
@@ -171,6 +175,13 @@ class PoseDataset(Dataset):
         return add_kinect_noise(frame.depth, rng, focal_baseline=float(frame.intrinsics[0, 0]) * 0.075)
 
     def __getitem__(self, i: int) -> dict[str, Any]:
+        try:
+            return self._sample(i)
+        except ValueError as e:
+            ref = self.frames.refs[i]
+            raise ValueError(f"sample {i} ({ref.folder / ref.frame_id}): {e}") from e
+
+    def _sample(self, i: int) -> dict[str, Any]:
         frame = self.frames[i]
         rng = np.random.default_rng([self.seed, 0 if self.deterministic else self.epoch, i])
         depth = self._depth(frame, rng)

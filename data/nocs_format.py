@@ -212,14 +212,44 @@ def read_png(path: Path, flags: int = cv2.IMREAD_UNCHANGED) -> np.ndarray:
 
 def read_depth_png(path: Path) -> np.ndarray:
     """float32 metres of a depth PNG: uint16 mm, or NOCS CAMERA's 3-channel
-    ``ch1 * 256 + ch2`` (OpenCV's BGR order), whose value 32001 means no depth."""
+    ``ch1 * 256 + ch2`` (OpenCV's BGR order), whose value 32001 means no depth.
+    A single-channel 8-bit PNG is refused (it cannot hold millimetres)."""
     img = read_png(path)
+    if img.ndim == 2 and img.dtype != np.uint16:
+        raise ValueError(f"{path}: depth PNG is {img.dtype}, but depth PNGs must be 16-bit (uint16) millimetres")
     if img.ndim == 3:
         img = img[..., 1].astype(np.uint32) * 256 + img[..., 2].astype(np.uint32)
         img = np.where(img == 32001, 0, img)
     if img.ndim != 2:
         raise ValueError(f"{path}: expected a single-channel depth image, got shape {img.shape}")
     return img.astype(np.float32) / DEPTH_PNG_SCALE
+
+
+def check_depth(depth: np.ndarray, where: str = "depth") -> np.ndarray:
+    """``depth`` as float32 metres, 0 = invalid; ``ValueError`` naming ``where`` when it
+    holds NaN / inf or negative values (invalid pixels must be 0)."""
+    d = np.asarray(depth, dtype=np.float32)
+    bad = ~np.isfinite(d)
+    if bad.any():
+        raise ValueError(f"{where}: {int(bad.sum())} depth values are NaN or inf; mark invalid pixels with 0")
+    if (d < 0).any():
+        raise ValueError(f"{where}: {int((d < 0).sum())} depth values are negative (min {float(d.min()):g}); "
+                         f"depth is metres, 0 = invalid")
+    return d
+
+
+def check_intrinsics(K: np.ndarray, where: str = "intrinsics") -> np.ndarray:
+    """``K`` as a float64 3x3 pinhole matrix ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]``;
+    ``ValueError`` naming ``where`` otherwise (a transposed matrix is named as such)."""
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise ValueError(f"{where}: intrinsics must be a finite 3x3 matrix, got {K.tolist()}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"{where}: intrinsics need positive focal lengths, got {K.tolist()}")
+    if K[1, 0] != 0 or K[2].tolist() != [0.0, 0.0, 1.0]:
+        hint = " (transposed? cx, cy belong in the last column)" if K[:2, 2].tolist() == [0.0, 0.0] else ""
+        raise ValueError(f"{where}: intrinsics must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}{hint}")
+    return K
 
 
 def read_mask_png(path: Path) -> np.ndarray:
@@ -257,9 +287,11 @@ def read_frame(folder: str | os.PathLike[str], frame_id: str, *, load_coord: boo
     mask = read_mask_png(p["mask"])
     coord = decode_nocs_coord_bgr(read_png(p["coord"], cv2.IMREAD_COLOR)) if load_coord and p["coord"].exists() else None
     noisy = read_depth_png(p["depth_noisy"]) if load_noisy and side.get("has_depth_noisy") else None
-    K = np.asarray(side["intrinsics"], dtype=np.float64)
-    if K.shape != (3, 3) or not np.isfinite(K).all():
-        raise ValueError(f"{where}: field 'intrinsics' must be a finite 3x3 matrix")
+    try:
+        K = np.asarray(side["intrinsics"], dtype=np.float64)
+    except (TypeError, ValueError):  # ragged lists or text make no matrix
+        raise ValueError(f"{where}: field 'intrinsics' must be a finite 3x3 matrix") from None
+    K = check_intrinsics(K, f"{where}: field 'intrinsics'")
     pose = side.get("camera_pose")
     frame = Frame(
         rgb=rgb,

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 
 from data.conventions import backproject
+from data.nocs_format import check_depth, check_intrinsics
 
 
 @dataclass(frozen=True)
@@ -180,6 +181,20 @@ def sample_pixels_focused(valid: np.ndarray, foreground: np.ndarray, n: int, fra
     return rng.permutation(np.concatenate([fg, rest]))
 
 
+def no_valid_depth_message(depth: np.ndarray, cfg: InputConfig) -> str:
+    """Why no depth pixel lies in ``[min_depth, max_depth]``: an empty depth, or one that
+    looks like millimetres (median above 20) given where metres are expected."""
+    seen = depth[depth > 0]
+    text = f"no valid depth pixel to sample points from (none in [{cfg.min_depth:g}, {cfg.max_depth:g}] m"
+    if seen.size == 0:
+        return text + "; the depth is all zero)"
+    median = float(np.median(seen))
+    text += f"; median depth {median:g})"
+    if median > 20:
+        text += ": is the depth in millimetres? It must be in metres (a 16-bit PNG's millimetres / 1000)"
+    return text
+
+
 def prepare_inputs(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: InputConfig,
                    rng: np.random.Generator, label_maps: tuple[np.ndarray, ...] = ()) -> dict[str, np.ndarray]:
     """Network inputs of one RGB-D frame.
@@ -198,17 +213,15 @@ def prepare_inputs(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: Input
         raise ValueError(f"rgb must be uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
     if depth.ndim != 2 or depth.shape != rgb.shape[:2]:
         raise ValueError(f"depth must be (H, W) matching rgb {rgb.shape[:2]}, got {depth.shape}")
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"intrinsics must be a finite 3x3 with positive focal lengths, got {K.tolist()}")
-    depth = np.where(np.isfinite(depth), depth, 0).astype(np.float32)
+    K = check_intrinsics(K)
+    depth = check_depth(depth)
     rgb, depth, K, label_maps = resize_rgbd(rgb, depth, K, cfg.image_size, label_maps)
     valid = (depth >= cfg.min_depth) & (depth <= cfg.max_depth)
+    if not valid.any():
+        raise ValueError(no_valid_depth_message(depth, cfg))
     xyz = backproject(np.where(valid, depth, 0), K)
     normals = normals_from_xyz(xyz, valid)
     if cfg.foreground_fraction > 0:
-        if not valid.any():
-            raise ValueError("no valid depth pixel to sample points from (empty depth)")
         foreground = above_plane(xyz, valid, cfg.plane_margin, rng)
         choose = sample_pixels_focused(valid, foreground, cfg.n_points, cfg.foreground_fraction, rng)
     else:

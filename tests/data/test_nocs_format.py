@@ -141,3 +141,32 @@ def test_missing_root_and_empty_root(tmp_path):
         FrameDataset(tmp_path / "nope")
     with pytest.raises(ValueError, match="no frames found"):
         FrameDataset(tmp_path)
+
+
+def test_an_8bit_depth_png_is_refused_naming_the_file(tmp_path):
+    write_frame(tmp_path, "0005", synthetic_frame())
+    p = frame_paths(tmp_path, "0005")["depth"]
+    cv2.imwrite(str(p), np.full((48, 64), 120, np.uint8))  # e.g. a depth picture saved for viewing
+    with pytest.raises(ValueError, match=r"0005_depth.png: depth PNG is uint8, .*16-bit \(uint16\) millimetres"):
+        read_frame(tmp_path, "0005")
+
+
+def test_transposed_intrinsics_in_a_sidecar_are_refused(tmp_path):
+    write_frame(tmp_path, "0006", synthetic_frame())
+    side = frame_paths(tmp_path, "0006")["meta_json"]
+    d = json.loads(side.read_text())
+    d["intrinsics"] = np.asarray(d["intrinsics"]).T.tolist()
+    side.write_text(json.dumps(d))
+    with pytest.raises(ValueError, match=r"0006_meta.json: field 'intrinsics': .*\[0, 0, 1\].*transposed"):
+        read_frame(tmp_path, "0006")
+
+
+@pytest.mark.parametrize("value, message", [(np.nan, "NaN or inf"), (np.inf, "NaN or inf"), (-0.5, "negative")])
+def test_check_depth_refuses_non_finite_and_negative_values(value, message):
+    from data.nocs_format import check_depth
+
+    depth = np.full((4, 4), 0.8, np.float32)
+    depth[1, 2] = value
+    with pytest.raises(ValueError, match=f"frame 3: 1 depth values are {message}"):
+        check_depth(depth, "frame 3")
+    assert check_depth(np.where(np.isfinite(depth) & (depth > 0), depth, 0)).dtype == np.float32

@@ -105,3 +105,31 @@ def test_focused_sampling_puts_its_share_of_points_on_the_object():
         assert abs(float(np.mean(first == 1)) - on_box) < 0.15
     with pytest.raises(ValueError, match="foreground_fraction"):
         InputConfig(foreground_fraction=1.5)
+
+
+def _image(h=24, w=32):
+    K = np.array([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]])
+    return np.zeros((h, w, 3), np.uint8), np.full((h, w), 0.9, np.float32), K
+
+
+def test_transposed_intrinsics_are_an_error_not_detections():
+    rgb, depth, K = _image()
+    with pytest.raises(ValueError, match=r"intrinsics must be \[\[fx, 0, cx\].*transposed"):
+        prepare_inputs(rgb, depth, K.T, InputConfig((32, 24), 16), np.random.default_rng(0))
+
+
+@pytest.mark.parametrize("value", [np.nan, np.inf, -1.0])
+def test_non_finite_or_negative_depth_is_refused(value):
+    rgb, depth, K = _image()
+    depth[3, 4] = value
+    with pytest.raises(ValueError, match="depth: 1 depth values are"):
+        prepare_inputs(rgb, depth, K, InputConfig((32, 24), 16), np.random.default_rng(0))
+
+
+def test_empty_depth_and_millimetre_depth_say_why():
+    rgb, depth, K = _image()
+    cfg = InputConfig((32, 24), 16)
+    with pytest.raises(ValueError, match=r"none in \[0.05, 3\] m; the depth is all zero"):
+        prepare_inputs(rgb, np.zeros_like(depth), K, cfg, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"median depth 900\): is the depth in millimetres\? It must be in metres"):
+        prepare_inputs(rgb, depth * 1000, K, cfg, np.random.default_rng(0))
