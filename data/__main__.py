@@ -27,9 +27,13 @@ def main(argv: list[str] | None = None) -> int:
         generate_cli.add_arguments(sub.add_parser("generate", help="generate a dataset from a config"))
 
     args = parser.parse_args(argv)
-    if args.command == "objects":
-        return objects_cli.run(args)
-    return generate_cli.run(args)
+    try:
+        if args.command == "objects":
+            return objects_cli.run(args)
+        return generate_cli.run(args)
+    except (ValueError, FileNotFoundError) as e:  # bad config or input: the message names it
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.atomic import write_json_atomic
+from data.atomic import remove_stale_temporaries, write_json_atomic
 from data.config import DatasetConfig
 from data.nocs_format import is_frame_complete, write_frame
 from data.paths import default_object_db
@@ -64,18 +64,23 @@ def parse_shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def open_object_db(cfg: DatasetConfig, progress: bool = True):
-    """The configured object database, built on first use.
+def open_object_db(cfg: DatasetConfig, progress: bool = True, build: bool = False):
+    """The configured object database; the default location (``objects.root`` unset) is
+    built on first use.
 
     An explicit ``objects.root`` that already holds a database is opened as it is, never
-    rebuilt (it may be a ShapeNet import or a database of other counts); only the default
-    procedural location is built or completed to match the config's seed and counts.
+    rebuilt (it may be a ShapeNet import or a database of other counts). One that holds no
+    database is an error (a mistyped path must not silently become a new database) unless
+    ``build`` (``--build-objects``) asks to build it there.
     """
     from data.objects.database import THESIS_COUNTS, ObjectDatabase, scale_counts
 
     oc = cfg.objects
     if oc.root and (Path(oc.root) / "index.json").exists():
         return ObjectDatabase.open(oc.root)
+    if oc.root and not build:
+        raise FileNotFoundError(f"objects.root {oc.root} holds no object database (no index.json); fix the path, "
+                                f"or pass --build-objects to build one there")
     if oc.shapenet:
         root = Path(oc.root) if oc.root else default_object_db(cfg.seed).with_name(f"shapenet-seed{cfg.seed}")
         if (root / "index.json").exists():
@@ -102,18 +107,23 @@ def _check_dataset_config(out: Path, cfg: DatasetConfig) -> None:
 
 
 def generate(cfg: DatasetConfig, out: str | Path, shard: tuple[int, int] = (0, 1), progress: bool = True,
-             sets: list[str] | None = None, render: bool = True) -> GenerationSummary:
+             sets: list[str] | None = None, render: bool = True, build_objects: bool = False) -> GenerationSummary:
     """Generate (or resume) a dataset into ``out``; returns what was done.
 
-    ``render=False`` samples (or loads) the scene specs only."""
+    ``render=False`` samples (or loads) the scene specs only; ``build_objects`` as
+    :func:`open_object_db`'s ``build``. A resume first removes the temporaries that killed
+    writers left (:func:`~data.atomic.remove_stale_temporaries`)."""
     from tqdm import tqdm
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    removed = remove_stale_temporaries(out)
+    if removed:
+        log.info("removed %d temporaries of interrupted writes under %s", len(removed), out)
     _check_dataset_config(out, cfg)
     t0 = time.perf_counter()
     summary = GenerationSummary()
-    db = open_object_db(cfg, progress)
+    db = open_object_db(cfg, progress, build=build_objects)
     summary.stage_seconds["objects"] = time.perf_counter() - t0
     sampler = SceneSampler(db, cfg.sampler, cfg.physics)
     poses = camera_poses(cfg.viewpoints)
@@ -192,6 +202,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes-only", action="store_true", help="sample the scene specs, render nothing")
     parser.add_argument("--workers", type=int, default=1,
                         help="processes rendering in parallel (each takes every n-th scene of this shard)")
+    parser.add_argument("--build-objects", action="store_true",
+                        help="build the object database at objects.root if none is there (the default location "
+                             "is always built on first use)")
 
 
 def run_parallel(args: argparse.Namespace, cfg: DatasetConfig) -> GenerationSummary:
@@ -202,7 +215,8 @@ def run_parallel(args: argparse.Namespace, cfg: DatasetConfig) -> GenerationSumm
     sets = args.sets.split(",") if args.sets else None
     i_shard, n_shard = parse_shard(args.shard)
     t0 = time.perf_counter()
-    summary = generate(cfg, args.out, (i_shard, n_shard), progress=not args.no_progress, sets=sets, render=False)
+    summary = generate(cfg, args.out, (i_shard, n_shard), progress=not args.no_progress, sets=sets, render=False,
+                       build_objects=args.build_objects)
     out = Path(args.out)
     n_views = len(camera_poses(cfg.viewpoints))
     expected = sum(len(sc.view_indices(n_views)) for name, sc in cfg.sets.items() if sets is None or name in sets
@@ -242,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
         summary = run_parallel(args, cfg)
     else:
         summary = generate(cfg, args.out, parse_shard(args.shard), progress=not args.no_progress,
-                           sets=args.sets.split(",") if args.sets else None, render=not args.scenes_only)
+                           sets=args.sets.split(",") if args.sets else None, render=not args.scenes_only,
+                           build_objects=args.build_objects)
     print(json.dumps({"out": str(args.out), **summary.__dict__, "frames_per_second": summary.frames_per_second}),
           file=sys.stdout)
     return 0
