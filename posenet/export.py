@@ -191,12 +191,15 @@ def read_torch_file(path: str | os.PathLike[str]) -> Any:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"no such checkpoint or bundle: {path}")
+    if path.stat().st_size == 0:
+        raise ValueError(f"{path}: the file is empty (0 bytes), not a checkpoint or bundle")
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises UnpicklingError / RuntimeError with long texts
+    except Exception as err:  # torch raises UnpicklingError / RuntimeError / EOFError, with long texts or none
+        first_line = next(iter(str(err).splitlines()), "") or type(err).__name__
         raise ValueError(
             f"{path}: cannot be read with torch.load(weights_only=True) (not a checkpoint/bundle, or it holds "
-            f"objects other than tensors and plain types): {str(err).splitlines()[0]}"
+            f"objects other than tensors and plain types): {first_line}"
         ) from None
 
 

@@ -45,6 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     sets.add_argument("--open-set", action="store_true", help="match against train-split models only")
     sets.add_argument("--closed-set", action="store_true", help="match against every model")
     p.add_argument("--no-refine", action="store_true", help="skip the physical refinement (the thesis's pipeline)")
+    p.add_argument("--no-recover", action="store_true",
+                   help="the twin holds only what the detector found: no recovery of missed objects from the depth, "
+                        "no duplicate removal (the thesis's pipeline)")
     p.add_argument("--method", choices=["ffb6d", "planes"], default=None)
     p.add_argument("--distance", choices=["one-way", "two-way", "visible"], default=None)
     p.add_argument("--seed", type=int, default=None, help="oracle noise seed")
@@ -74,6 +77,8 @@ def config_from_args(args: argparse.Namespace):
         over["model_set"] = "closed"
     if args.no_refine:
         over["refine"] = False
+    if args.no_recover:
+        over["recovery"] = dataclasses.replace(cfg.recovery, enabled=False, dedupe=False)
     if args.method:
         over["method"] = args.method
     if args.distance:
@@ -150,14 +155,14 @@ def main(argv: list[str] | None = None) -> int:
         folders = scene_folders(frames_root)
         db = find_database(frames_root, args.db)
         width, height = (int(v) for v in args.png_size.lower().split("x"))
-    except (ValueError, FileNotFoundError) as e:
+        predictor = None
+        if cfg.detector == "predictor":
+            from posenet.predictor import Predictor  # imported only here: oracle mode works without it
+
+            predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
+    except (ValueError, FileNotFoundError) as e:  # IncompatibleBundleError is a ValueError too
         print(f"error: {e}", file=sys.stderr)
         return 2
-    predictor = None
-    if cfg.detector == "predictor":
-        from posenet.predictor import Predictor  # imported only here: oracle mode works without it
-
-        predictor = Predictor.from_checkpoint(args.checkpoint, device=args.device)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     records = []
