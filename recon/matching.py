@@ -276,6 +276,28 @@ class ModelMatcher:
             self._banks[category] = _BANKS[key]
         return self._banks[category]
 
+    def refusal(self, det: Detection) -> str | None:
+        """Why :meth:`match` would refuse ``det`` before scoring (too few or bad points, a bad
+        pose, a class without tabletop models), or None."""
+        try:
+            check_detection(det, self.cfg.min_points)
+            self._category(det)
+        except MatchingError as e:
+            return str(e)
+        return None
+
+    def _category(self, det: Detection) -> str:
+        """``det``'s tabletop category; ``MatchingError`` for another class."""
+        from data.conventions import category_name
+
+        try:
+            category = category_name(det.class_id)
+        except ValueError as e:
+            raise MatchingError(f"detection {det.instance_id}: {e}") from None
+        if category not in ("bottle", "bowl", "can", "mug"):
+            raise MatchingError(f"detection {det.instance_id}: class {det.class_id} ({category}) is not a tabletop category")
+        return category
+
     def match(self, det: Detection, T_world_from_cam: np.ndarray, instance_id: int | None = None) -> Match:
         """The best model for ``det`` and its world placement; ``MatchingError`` if impossible.
 
@@ -285,12 +307,8 @@ class ModelMatcher:
         t0 = time.perf_counter()
         cfg = self.cfg
         check_detection(det, cfg.min_points)
+        category = self._category(det)
         try:
-            from data.conventions import category_name
-
-            category = category_name(det.class_id)
-            if category not in ("bottle", "bowl", "can", "mug"):
-                raise ValueError(f"class {det.class_id} ({category}) is not a tabletop category")
             bank = self.bank(category)
         except ValueError as e:
             raise MatchingError(f"detection {det.instance_id}: {e}") from None

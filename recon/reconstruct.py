@@ -16,6 +16,11 @@
 5. **Refinement** (``refine=True``): upright, resting, penetration-free, verified in SAPIEN
    (:mod:`recon.refine`).
 
+Between 2 and 4, for ``method="ffb6d"``, :mod:`recon.recover` adds the objects the detector
+missed (points above the table that no detection explains, per view) and removes
+duplicate detections (``recovery.enabled: false`` and ``recovery.dedupe: false`` give the
+thesis's pipeline).
+
 Detections that cannot be used (no points, a class without models, a bad pose) are
 skipped with a logged reason, listed in ``ReconResult.skipped`` and in the twin's
 provenance; they never produce a broken ``SceneSpec``.
@@ -40,6 +45,7 @@ from recon.baselines.planes import PlanesConfig
 from recon.fusion import FusionConfig
 from recon.matching import MatchingConfig, MatchingError, ModelMatcher
 from recon.oracle import OracleConfig, PoseNoise
+from recon.recover import RecoveryConfig
 from recon.refine import RefineConfig, RefineReport
 from recon.support import SupportConfig, TablePlane
 
@@ -81,6 +87,7 @@ class ReconConfig:
     oracle: OracleConfig = OracleConfig()
     fusion: FusionConfig = FusionConfig()
     planes: PlanesConfig = PlanesConfig()
+    recovery: RecoveryConfig = RecoveryConfig()
 
     def __post_init__(self) -> None:
         checks = {"method": ("ffb6d", "planes"), "detector": ("oracle", "predictor"), "model_set": ("open", "closed"),
@@ -285,6 +292,21 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
     plane = fit_table_plane(np.concatenate(points_world), cfg.support)
     timings["table_plane"] = time.perf_counter() - t
 
+    matcher = ModelMatcher(db, cfg.model_set, cfg.matching) if cfg.method == "ffb6d" else None
+    if matcher is not None and cfg.recovery.enabled:
+        from recon.recover import recover_detections
+
+        t = time.perf_counter()
+        next_id = 1 + max([0, *(int(d.instance_id) for dets, _ in per_view for d in dets)])
+        for f, (dets, pose) in zip(frames, per_view, strict=True):
+            # A detection the matcher will refuse explains nothing: its object may come back.
+            usable = [d for d in dets if matcher.refusal(d) is None]
+            found = recover_detections(_frame_depth(f, cfg.depth), f.intrinsics, pose, plane, usable, matcher,
+                                       cfg.recovery, frame_id=f"{scene_id}/{f.frame_id}", first_instance_id=next_id)
+            next_id += len(found)
+            dets.extend(found)
+        timings["recover"] = time.perf_counter() - t
+
     if len(per_view) > 1:
         t = time.perf_counter()
         detections = fuse_detections(per_view, cfg.fusion)
@@ -292,6 +314,13 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
         timings["fusion"] = time.perf_counter() - t
     else:
         detections, T_world = per_view[0][0], np.asarray(per_view[0][1], dtype=np.float64)
+    if matcher is not None and cfg.recovery.dedupe:
+        from recon.recover import remove_duplicates
+
+        detections, removed = remove_duplicates(detections, T_world, cfg.recovery)
+        for r in removed:
+            log.warning("%s: skipping detection %d: %s", scene_id, r["instance_id"], r["reason"])
+        skipped += removed
     ids = _instance_ids(detections)
 
     t = time.perf_counter()
@@ -299,8 +328,7 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
     placed = []
     records = []
     extra: dict[str, Any] = {}
-    if cfg.method == "ffb6d":
-        matcher = ModelMatcher(db, cfg.model_set, cfg.matching)
+    if matcher is not None:
         for det, iid in zip(detections, ids, strict=True):
             try:
                 m = matcher.match(det, T_world, instance_id=iid)

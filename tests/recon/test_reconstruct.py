@@ -15,6 +15,7 @@ from data.nocs_format import read_frame
 from recon.collision import penetration_depth, pose_hulls
 from recon.metrics import evaluate_twin, scene_chamfer
 from recon.oracle import OracleConfig, PoseNoise, oracle_detections
+from recon.recover import RecoveryConfig
 from recon.reconstruct import (
     ReconConfig,
     build_config,
@@ -98,8 +99,9 @@ class CorruptingPredictor:
 def test_bad_detections_are_skipped_with_a_reason(recon_scene_dir, small_db, caplog):
     frame = read_frame(recon_scene_dir, "0000")
     n = len(frame.instances)
+    thesis = ReconConfig(detector="predictor", recovery=RecoveryConfig(enabled=False))
     with caplog.at_level(logging.WARNING):
-        res = reconstruct_scene([frame], small_db, ReconConfig(detector="predictor"), predictor=CorruptingPredictor(frame))
+        res = reconstruct_scene([frame], small_db, thesis, predictor=CorruptingPredictor(frame))
     reasons = sorted(s["reason"] for s in res.skipped)
     assert len(reasons) == 3
     assert any("0 observed points" in r for r in reasons)
@@ -107,6 +109,14 @@ def test_bad_detections_are_skipped_with_a_reason(recon_scene_dir, small_db, cap
     assert any("non-finite pose" in r for r in reasons)
     assert len(res.spec.objects) == n - 3
     assert "skipping" in caplog.text
+    assert max_penetration(res.spec, small_db) == 0.0
+    # With recovery (the default), an unusable detection explains none of its pixels, so the
+    # three objects come back from the depth (two that touch, as here the first two, may come
+    # back as one).
+    res = reconstruct_scene([frame], small_db, ReconConfig(detector="predictor"), predictor=CorruptingPredictor(frame))
+    recovered = [m for m in res.matches if m.detection.info.get("source") == "recovered"]
+    assert len(recovered) >= 2 and len(res.spec.objects) == n - 3 + len(recovered), \
+        [m.detection.category for m in recovered]
     assert max_penetration(res.spec, small_db) == 0.0
     with pytest.raises(ValueError, match="no predictor"):
         reconstruct_scene([frame], small_db, ReconConfig(detector="predictor"))
