@@ -64,17 +64,16 @@ LONG = [
     ("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
      ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
     ("twin_grasp", "benchmarks.bench_twin_grasp", ["--bundle", "outputs/posenet/shipped/model_tiny.pt"]),
+    # The shipped network's twins with and without the recovery of missed objects, beside the
+    # plane baseline on ground-truth segmentation, on the same 30 test scenes.
     ("twin_grasp_30", "benchmarks.bench_twin_grasp",
-     ["--scenes", "30", "--variants", "ffb6d,ffb6d+refine,planes", "--bundle", "outputs/posenet/shipped/model_tiny.pt",
+     ["--scenes", "30", "--variants", "ffb6d+refine,ffb6d+refine+recover,planes", "--bundle", SHIPPED,
       "--result", "benchmarks/results/twin_grasp_30.md"]),
-    ("twin_grasp_shipped", "benchmarks.bench_twin_grasp",
-     ["--scenes", "10", "--variants", "ffb6d+refine", "--bundle", SHIPPED,
-      "--result", "benchmarks/results/twin_grasp_shipped.md"]),
 ]
 
 ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_trained", "posenet_tiny_result",
          "posenet_shipped_result", "views", "failures", "failures_tiny",
-         "recon", "twin_grasp_shipped", "twin_grasp", "twin_grasp_30", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
+         "recon", "twin_grasp_30", "twin_grasp", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
          "grasp_antipodal_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_antipodal_between_fingers",
          "grasp", "planner"]
 
