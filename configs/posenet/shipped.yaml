@@ -1,8 +1,8 @@
 # FFB6D-8OBB, the shipped model (models/ffb6d_8obb_tabletop.pt): the tiny network
-# (FFB6DConfig.tiny()) and every setting of configs/posenet/tiny.yaml, trained for 6 epochs
-# (3720 optimiser steps, six CyclicLR cycles; FFB6D runs three) instead of 2, within the 2 hours
-# of wall time allowed on the 2-core benchmark machine (the published run's wall time is in
-# models/ffb6d_8obb_tabletop.md). The learning-rate schedule does not depend on max_epochs,
+# (FFB6DConfig.tiny()) and every setting of configs/posenet/tiny.yaml, trained for 4 epochs
+# (2480 optimiser steps, four CyclicLR cycles; FFB6D runs three) instead of 2: what one working
+# session fitted beside generating the data and evaluating, well inside the 2-hour max_time on
+# the 2-core benchmark machine (the published run's wall time is in models/ffb6d_8obb_tabletop.md). The learning-rate schedule does not depend on max_epochs,
 # so more epochs continue it cycle by cycle. Its first 1240 steps are the tiny preset's whole
 # run: the step checkpoint at step 1240 is the tiny result (same seed, data order, schedule).
 #   python -m data generate --config configs/data/bench.yaml --out cache/datasets/bench --workers 2
@@ -18,7 +18,7 @@ trainer:
   devices: 1
   precision: 32-true
   max_time: "00:02:00:00"   # DD:HH:MM:SS; a final validation and last.ckpt follow the stop
-  max_epochs: 6              # 6 x 620 steps; every epoch ends a cycle, at the low rate
+  max_epochs: 4              # 4 x 620 steps; every epoch ends a cycle, at the low rate
   check_val_every_n_epoch: 1
   limit_val_batches: 40      # 40 x 4 = 160 of the 330 test frames per epoch (all of them in `test`/`predict`)
   num_sanity_val_steps: 0
