@@ -13,7 +13,10 @@
 4. **Matching**: ``method="ffb6d"``: CAD matching with 3-DoF rescaling at the detected pose
    (:mod:`recon.matching`), then each object set down on the plane (the thesis's
    pipeline); ``method="planes"``: the plane-based baseline (:mod:`recon.baselines.planes`).
-5. **Refinement** (``refine=True``): upright, resting, penetration-free, verified in SAPIEN
+5. **Fit to the observation** (``fit.enabled``, ``method="ffb6d"``): each object's table
+   placement (x, y, yaw) and 3-DoF scale fitted to its observed points and to the free
+   space of every view's depth, re-choosing among its best few models (:mod:`recon.fit`).
+6. **Refinement** (``refine=True``): upright, resting, penetration-free, verified in SAPIEN
    (:mod:`recon.refine`).
 
 Between 2 and 4, for ``method="ffb6d"``, :mod:`recon.recover` adds the objects the detector
@@ -42,6 +45,7 @@ import yaml
 from data.config import from_dict
 from data.scene_spec import SceneSpec, TableSpec
 from recon.baselines.planes import PlanesConfig
+from recon.fit import FitConfig
 from recon.fusion import FusionConfig
 from recon.matching import MatchingConfig, MatchingError, ModelMatcher
 from recon.oracle import OracleConfig, PoseNoise
@@ -88,6 +92,7 @@ class ReconConfig:
     fusion: FusionConfig = FusionConfig()
     planes: PlanesConfig = PlanesConfig()
     recovery: RecoveryConfig = RecoveryConfig()
+    fit: FitConfig = FitConfig()
 
     def __post_init__(self) -> None:
         checks = {"method": ("ffb6d", "planes"), "detector": ("oracle", "predictor"), "model_set": ("open", "closed"),
@@ -349,6 +354,19 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
                     "cost": c.cost, "coarse_cost": c.coarse_cost} for c in res.chosen]
         extra["planes"] = {"conflict_steps": res.conflict_steps, "penetration_mm": 1000.0 * res.penetration_m}
     timings["match"] = time.perf_counter() - t
+
+    if matcher is not None and cfg.fit.enabled and placed:
+        from recon.fit import DepthView, fit_scene
+
+        t = time.perf_counter()
+        # Free space from every view's depth (for fused detections, each view sees its part).
+        views = [DepthView.build(_frame_depth(f, cfg.depth), f.intrinsics, f.camera_pose) for f in frames]
+        fits = fit_scene(matches, placed, plane, views, db, T_world, cfg.fit, cfg.support.clearance_m)
+        placed = [r.placed for r in fits]
+        for rec, r in zip(records, fits, strict=True):
+            rec["fit"] = r.record
+            rec["model_id"] = r.placed.model_id
+        timings["fit"] = time.perf_counter() - t
 
     table = dataclasses.replace(cfg.table, top_z=plane.top_z)
     noise = cfg.oracle.noise if cfg.detector == "oracle" else None
