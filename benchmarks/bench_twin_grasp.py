@@ -52,12 +52,13 @@ VARIANTS = {
     "ffb6d": ("FFB6D-8OBB twin (thesis pipeline: matching + table support)", ["--no-refine", "--no-recover", "--no-fit"],
               True),
     "ffb6d+refine": ("FFB6D-8OBB twin + physical refinement (no recovery, no fit)", ["--no-recover", "--no-fit"], True),
-    "ffb6d+refine+recover": ("FFB6D-8OBB twin + refinement + recovery of missed objects, duplicates removed, "
-                             "+ fit to the observation (this work)", [], True),
+    # recon's defaults: recovery on, the fit to the observation off (recon/fit.py: not yet
+    # better on SimKinect depth)
+    "ffb6d+refine+recover": ("FFB6D-8OBB twin + refinement + recovery of missed objects, duplicates removed "
+                             "(this work)", [], True),
     "ffb6d-all+refine": ("FFB6D-8OBB, all 11 views fused, + refinement (no recovery, no fit)",
                          ["--views", "all", "--no-recover", "--no-fit"], True),
-    "ffb6d-all+refine+recover": ("FFB6D-8OBB, all 11 views fused, + refinement + recovery + fit to the observation",
-                                 ["--views", "all"], True),
+    "ffb6d-all+refine+recover": ("FFB6D-8OBB, all 11 views fused, + refinement + recovery", ["--views", "all"], True),
     "planes": ("plane-based baseline twin (3.2.1, GT segmentation)", ["--oracle", "--method", "planes", "--no-refine"],
                False),
 }
