@@ -70,7 +70,8 @@ def test_checkpoint_and_bundle_load_with_weights_only(checkpoint, tmp_path):
     assert bundle["format"] == BUNDLE_FORMAT and bundle["format_version"] == BUNDLE_FORMAT_VERSION
     assert bundle["package_version"] == __version__
     assert FFB6DConfig.from_dict(bundle["network"]) == NET
-    assert bundle["inputs"] == {"image_size": [64, 48], "n_points": 1024, "min_depth": 0.05, "max_depth": 3.0}
+    assert bundle["inputs"] == {"image_size": [64, 48], "n_points": 1024, "min_depth": 0.05, "max_depth": 3.0,
+                                "foreground_fraction": 0.0, "plane_margin": 0.01}  # uniform sampling, as FFB6D
     assert VotingConfig(**bundle["voting"]) == VotingConfig(bandwidth=0.035)
     assert bundle["class_names"] == ["BG", "bottle", "bowl", "camera", "can", "laptop", "mug"]
     assert bundle["metadata"]["global_step"] == 2
