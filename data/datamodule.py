@@ -277,6 +277,7 @@ class PoseDataModule(L.LightningDataModule):
         inputs = InputConfig(image_size=tuple(image_size), n_points=n_points,  # type: ignore[arg-type]
                              foreground_fraction=foreground_fraction)
         augment = augment if isinstance(augment, AugmentConfig) else AugmentConfig(**dict(augment))
+        self.hparams["augment"] = dataclasses.asdict(augment)  # plain, so checkpoints load with weights_only=True
         self.train_cfg = SampleConfig(inputs, max_instances, depth, augment, mug_yaw)
         self.eval_cfg = SampleConfig(inputs, max_instances, eval_depth)
         self.datasets: dict[str, Dataset] = {}
