@@ -63,7 +63,8 @@ LONG = [
      ["--success", "antipodal", "--cost", "contact_patch", "--noisy"]),
     ("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
      ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
-    ("twin_grasp", "benchmarks.bench_twin_grasp", ["--bundle", "outputs/posenet/shipped/model_tiny.pt"]),
+    ("twin_grasp", "benchmarks.bench_twin_grasp",
+     ["--scenes", "10", "--variants", "ffb6d+refine,ffb6d+refine+recover", "--bundle", SHIPPED]),
     # The shipped network's twins with and without the recovery of missed objects, beside the
     # plane baseline on ground-truth segmentation, on the same 30 test scenes.
     ("twin_grasp_30", "benchmarks.bench_twin_grasp",
