@@ -60,6 +60,8 @@ CLASS_NAMES: tuple[str, ...] = ("BG", "bottle", "bowl", "camera", "can", "laptop
 
 TABLETOP_CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "can", "mug")
 """The four categories of the thesis's tabletop scenes."""
+TABLETOP_CLASS_IDS: tuple[int, ...] = tuple(CATEGORY_IDS[c] for c in TABLETOP_CATEGORIES)
+"""Their class ids: (1, 2, 4, 6)."""
 
 SHAPENET_SYNSETS: dict[str, str] = {
     "bottle": "02876657",

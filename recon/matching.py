@@ -288,13 +288,13 @@ class ModelMatcher:
 
     def _category(self, det: Detection) -> str:
         """``det``'s tabletop category; ``MatchingError`` for another class."""
-        from data.conventions import category_name
+        from data.conventions import TABLETOP_CATEGORIES, category_name
 
         try:
             category = category_name(det.class_id)
         except ValueError as e:
             raise MatchingError(f"detection {det.instance_id}: {e}") from None
-        if category not in ("bottle", "bowl", "can", "mug"):
+        if category not in TABLETOP_CATEGORIES:
             raise MatchingError(f"detection {det.instance_id}: class {det.class_id} ({category}) is not a tabletop category")
         return category
 

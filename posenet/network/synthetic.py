@@ -16,9 +16,8 @@ import math
 import numpy as np
 import torch
 
-from data.conventions import NOCS_CORNER_SIGNS
+from data.conventions import NOCS_CORNER_SIGNS, TABLETOP_CLASS_IDS
 
-TABLETOP_CLASS_IDS = (1, 2, 4, 6)
 CLASS_COLOURS = {0: (0.45, 0.42, 0.40), 1: (0.2, 0.6, 0.3), 2: (0.8, 0.8, 0.75), 3: (0.1, 0.1, 0.1),
                  4: (0.75, 0.2, 0.2), 5: (0.3, 0.3, 0.35), 6: (0.2, 0.35, 0.8)}
 

@@ -1,6 +1,5 @@
 """The whole pipeline, its config files, bad input, and the command line."""
 
-import dataclasses
 import json
 import logging
 from dataclasses import replace
@@ -10,12 +9,12 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from config_checks import assert_carries, set_leaves
 
 from data.nocs_format import read_frame
 from recon.collision import penetration_depth, pose_hulls
 from recon.metrics import evaluate_twin, scene_chamfer
 from recon.oracle import OracleConfig, PoseNoise, oracle_detections
-from recon.recover import RecoveryConfig
 from recon.reconstruct import (
     ReconConfig,
     build_config,
@@ -24,6 +23,7 @@ from recon.reconstruct import (
     reconstruct_scene,
     scene_folders,
 )
+from recon.recover import RecoveryConfig
 
 CONFIGS = sorted((Path(__file__).resolve().parents[2] / "configs" / "recon").glob("*.yaml"))
 
@@ -172,40 +172,13 @@ def test_plane_baseline_through_the_pipeline(recon_scene_dir, small_db):
     assert all(o.extents_scale == (1.0, 1.0, 1.0) for o in res.spec.objects)  # 1-DoF scale only
 
 
-def plain(value):
-    """Tuples (nested too) as lists, for comparing built values with YAML ones."""
-    return [plain(v) for v in value] if isinstance(value, list | tuple) else value
-
-
-def assert_carries(obj, raw: dict, default, where: str) -> int:
-    """Every value ``raw`` (a YAML section) sets is in the dataclass ``obj``, and every field
-    the section leaves out has ``default``'s value. Returns how many values ``raw`` set."""
-    assert dataclasses.is_dataclass(obj), where
-    assert set(raw) <= {f.name for f in dataclasses.fields(obj)}, where
-    n = 0
-    for f in dataclasses.fields(obj):
-        got, path = getattr(obj, f.name), f"{where}.{f.name}"
-        if f.name not in raw:
-            assert got == getattr(default, f.name), path
-        elif isinstance(raw[f.name], dict) and dataclasses.is_dataclass(got):
-            n += assert_carries(got, raw[f.name], getattr(default, f.name), path)
-        else:
-            assert plain(got) == raw[f.name], (path, got, raw[f.name])
-            n += 1
-    return n
-
-
-def count_leaves(raw: dict) -> int:
-    return sum(count_leaves(v) if isinstance(v, dict) else 1 for v in raw.values())
-
-
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
 def test_every_config_file_builds(path):
     """The built ReconConfig holds every value the file sets (sections become their config
     dataclasses, lists the declared tuples) and the defaults wherever the file is silent."""
     raw = yaml.safe_load(path.read_text()) or {}
     cfg = ReconConfig.from_yaml(path)
-    assert assert_carries(cfg, raw, ReconConfig(), path.name) == count_leaves(raw) > 0
+    assert assert_carries(cfg, raw, ReconConfig(), path.name) == len(set_leaves(raw)) > 0
     assert isinstance(cfg.matching.model_points, int) and isinstance(cfg.table.size, tuple)
     assert isinstance(cfg.oracle, OracleConfig) and (cfg.oracle.noise is None or isinstance(cfg.oracle.noise, PoseNoise))
     # A command-line override replaces the file's value and nothing else.

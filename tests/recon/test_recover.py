@@ -11,8 +11,14 @@ import pytest
 from recon.matching import ModelMatcher
 from recon.oracle import OracleConfig, oracle_detections
 from recon.reconstruct import ReconConfig, load_scene_frames, reconstruct_scene
-from recon.recover import (RecoveryConfig, clip_convex, footprint_overlap, polygon_area, recover_detections,
-                           remove_duplicates)
+from recon.recover import (
+    RecoveryConfig,
+    clip_convex,
+    footprint_overlap,
+    polygon_area,
+    recover_detections,
+    remove_duplicates,
+)
 from recon.support import background_points, fit_table_plane
 
 pytestmark = pytest.mark.render
