@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from data.conventions import backproject, nine_dof_from_metric, split_sRT
+from data.conventions import MUG_CLASS_ID, TABLETOP_CLASS_IDS, backproject, nine_dof_from_metric, split_sRT
 from posenet.detection import Detection
 from recon.baselines.planes import min_area_rectangle
 
@@ -53,10 +53,6 @@ if TYPE_CHECKING:
     from recon.support import TablePlane
 
 log = logging.getLogger(__name__)
-
-TABLETOP_CLASS_IDS = (1, 2, 4, 6)
-"""bottle, bowl, can, mug."""
-MUG_CLASS_ID = 6
 
 
 @dataclass(frozen=True)
@@ -146,14 +142,12 @@ def clip_convex(subject: np.ndarray, clip: np.ndarray) -> np.ndarray:
             break
         a, b = clip[i], clip[(i + 1) % len(clip)]
         edge = b - a
-
-        def side(p: np.ndarray) -> float:
-            return float(edge[0] * (p[1] - a[1]) - edge[1] * (p[0] - a[0]))
-
+        # signed side of every vertex of the current polygon (>= 0: left of or on a -> b)
+        sides = edge[0] * (out[:, 1] - a[1]) - edge[1] * (out[:, 0] - a[0])
         pts, nxt = out, []
         for j in range(len(pts)):
             p, q = pts[j], pts[(j + 1) % len(pts)]
-            sp, sq = side(p), side(q)
+            sp, sq = float(sides[j]), float(sides[(j + 1) % len(pts)])
             if sp >= 0:
                 nxt.append(p)
             if (sp >= 0) != (sq >= 0):
