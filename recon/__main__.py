@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-fit", action="store_true",
                    help="keep the matched placements: no fit of position, yaw and size to the observed points and "
                         "the depth's free space (the thesis's pipeline)")
+    p.add_argument("--no-cover", action="store_true",
+                   help="keep the matched boxes: no growing and shifting of each object to hold its observed "
+                        "points above the table (the thesis's pipeline)")
     p.add_argument("--method", choices=["ffb6d", "planes"], default=None)
     p.add_argument("--distance", choices=["one-way", "two-way", "visible"], default=None)
     p.add_argument("--seed", type=int, default=None, help="oracle noise seed")
@@ -84,6 +87,8 @@ def config_from_args(args: argparse.Namespace):
         over["recovery"] = dataclasses.replace(cfg.recovery, enabled=False, dedupe=False)
     if args.no_fit:
         over["fit"] = dataclasses.replace(cfg.fit, enabled=False)
+    if args.no_cover:
+        over["cover"] = dataclasses.replace(cfg.cover, enabled=False)
     if args.method:
         over["method"] = args.method
     if args.distance:

@@ -16,7 +16,11 @@
 5. **Fit to the observation** (``fit.enabled``, ``method="ffb6d"``): each object's table
    placement (x, y, yaw) and 3-DoF scale fitted to its observed points and to the free
    space of every view's depth, re-choosing among its best few models (:mod:`recon.fit`).
-6. **Refinement** (``refine=True``): upright, resting, penetration-free, verified in SAPIEN
+   Off by default.
+6. **Cover the observation** (``cover.enabled``, ``method="ffb6d"``, on by default): each
+   object grown and shifted (a mug also turned to its handle axis) until it holds the
+   depth points above the table that are attributed to it (:mod:`recon.cover`).
+7. **Refinement** (``refine=True``): upright, resting, penetration-free, verified in SAPIEN
    (:mod:`recon.refine`).
 
 Between 2 and 4, for ``method="ffb6d"``, :mod:`recon.recover` adds the objects the detector
@@ -45,6 +49,7 @@ import yaml
 from data.config import from_dict
 from data.scene_spec import SceneSpec, TableSpec
 from recon.baselines.planes import PlanesConfig
+from recon.cover import CoverConfig
 from recon.fit import FitConfig
 from recon.fusion import FusionConfig
 from recon.matching import MatchingConfig, MatchingError, ModelMatcher
@@ -93,6 +98,7 @@ class ReconConfig:
     planes: PlanesConfig = PlanesConfig()
     recovery: RecoveryConfig = RecoveryConfig()
     fit: FitConfig = FitConfig()
+    cover: CoverConfig = CoverConfig()
 
     def __post_init__(self) -> None:
         checks = {"method": ("ffb6d", "planes"), "detector": ("oracle", "predictor"), "model_set": ("open", "closed"),
@@ -367,6 +373,16 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
             rec["fit"] = r.record
             rec["model_id"] = r.placed.model_id
         timings["fit"] = time.perf_counter() - t
+
+    if matcher is not None and cfg.cover.enabled and placed:
+        from recon.cover import DepthObservation, cover_observations
+
+        t = time.perf_counter()
+        views = [DepthObservation(_frame_depth(f, cfg.depth), f.intrinsics, f.camera_pose) for f in frames]
+        placed, covers = cover_observations(placed, views, plane, db, cfg.cover, cfg.support.clearance_m)
+        for rec, c in zip(records, covers, strict=True):
+            rec["cover"] = c
+        timings["cover"] = time.perf_counter() - t
 
     table = dataclasses.replace(cfg.table, top_z=plane.top_z)
     noise = cfg.oracle.noise if cfg.detector == "oracle" else None

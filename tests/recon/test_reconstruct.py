@@ -13,6 +13,7 @@ from config_checks import assert_carries, set_leaves
 
 from data.nocs_format import read_frame
 from recon.collision import penetration_depth, pose_hulls
+from recon.cover import CoverConfig
 from recon.metrics import evaluate_twin, scene_chamfer
 from recon.oracle import OracleConfig, PoseNoise, oracle_detections
 from recon.reconstruct import (
@@ -35,7 +36,10 @@ def max_penetration(spec, db):
 
 @pytest.mark.parametrize("refine", [False, True])
 def test_exact_oracle_in_closed_set_reproduces_the_scene(recon_scene_dir, small_db, surface, refine):
-    cfg = ReconConfig(model_set="closed", depth="clean", oracle=OracleConfig(noise=None), refine=refine)
+    """The thesis's pipeline (matching, support, refinement) on exact detections; the cover of
+    the observation, which adds a margin to every observed range, is checked below."""
+    cfg = ReconConfig(model_set="closed", depth="clean", oracle=OracleConfig(noise=None), refine=refine,
+                      cover=CoverConfig(enabled=False))
     res = reconstruct_scene(recon_scene_dir, small_db, cfg)
     gt = load_ground_truth(recon_scene_dir)
     m = evaluate_twin(gt, res.spec, small_db)
@@ -55,6 +59,16 @@ def test_exact_oracle_in_closed_set_reproduces_the_scene(recon_scene_dir, small_
     assert abs(res.plane.top_z - gt.table.top_z) < 1e-3 and res.spec.table.top_z == res.plane.top_z
     if refine:
         assert res.refinement is not None and res.refinement.resolved
+
+
+def test_exact_oracle_stays_close_with_the_cover(recon_scene_dir, small_db):
+    """recon's defaults grow and move each box to hold its observed points plus a 2 mm margin
+    (``CoverConfig.edge_margin_m``): exact boxes move by a few millimetres at most."""
+    cfg = ReconConfig(model_set="closed", depth="clean", oracle=OracleConfig(noise=None), refine=False)
+    res = reconstruct_scene(recon_scene_dir, small_db, cfg)
+    m = evaluate_twin(load_ground_truth(recon_scene_dir), res.spec, small_db)
+    assert m.scene.mm < 2.5, [(o["model_id"], o["chamfer_mm"]) for o in m.objects]
+    assert all("cover" in rec for rec in res.spec.provenance["objects"])
 
 
 def test_noisy_open_set_twin_is_physically_valid(recon_scene_dir, small_db):
@@ -214,13 +228,14 @@ def test_command_line_writes_twins_and_a_summary(recon_scene_dir, small_db, tmp_
 
     out = tmp_path / "out"
     rc = main(["--frames", str(recon_scene_dir.parent), "--oracle", "--db", str(small_db.root), "--out", str(out),
-               "--pose-noise", "0", "--depth", "clean", "--closed-set", "--no-refine", "--no-png"])
+               "--pose-noise", "0", "--depth", "clean", "--closed-set", "--no-refine", "--no-cover", "--no-png"])
     assert rc == 0
     sid = recon_scene_dir.name
     summary = json.loads((out / "summary.json").read_text())
     assert summary["summary"]["scenes"] == 1 and summary["summary"]["unstable_scenes"] == 0
-    assert summary["summary"]["scene_chamfer_mm_mean"] < 1.0
+    assert summary["summary"]["scene_chamfer_mm_mean"] < 1.0  # exact boxes, kept as they are
     assert summary["config"]["refine"] is False and summary["config"]["oracle"]["noise"] is None
+    assert summary["config"]["cover"]["enabled"] is False
     from data.scene_spec import SceneSpec
 
     twin = SceneSpec.load(out / f"{sid}.json")
