@@ -49,22 +49,24 @@ RESULT = REPO / "benchmarks" / "results" / "twin_grasp.md"
 TEST_SCENES = REPO / "cache" / "datasets" / "bench" / "test"
 DEFAULT_BUNDLE = REPO / "outputs" / "posenet" / "tiny" / "model.pt"
 VARIANTS = {
-    "ffb6d": ("FFB6D-8OBB twin (thesis pipeline: matching + table support)", ["--no-refine", "--no-recover", "--no-fit"],
-              True),
-    "ffb6d+refine": ("FFB6D-8OBB twin + physical refinement (no recovery, no fit)", ["--no-recover", "--no-fit"], True),
-    # recon's defaults: recovery on, the fit to the observation off (recon/fit.py: not yet
-    # better on SimKinect depth)
+    "ffb6d": ("FFB6D-8OBB twin (thesis pipeline: matching + table support)",
+              ["--no-refine", "--no-recover", "--no-fit", "--no-cover"], True),
+    "ffb6d+refine": ("FFB6D-8OBB twin + physical refinement (no recovery, no cover)",
+                     ["--no-recover", "--no-fit", "--no-cover"], True),
     "ffb6d+refine+recover": ("FFB6D-8OBB twin + refinement + recovery of missed objects, duplicates removed "
-                             "(this work)", [], True),
-    "ffb6d-all+refine": ("FFB6D-8OBB, all 11 views fused, + refinement (no recovery, no fit)",
-                         ["--views", "all", "--no-recover", "--no-fit"], True),
-    "ffb6d-all+refine+recover": ("FFB6D-8OBB, all 11 views fused, + refinement + recovery", ["--views", "all"], True),
+                             "(no cover)", ["--no-fit", "--no-cover"], True),
+    # recon's defaults: recovery and cover on, the fit to the observation off (recon/fit.py:
+    # not better on SimKinect depth)
+    "ffb6d+refine+recover+cover": ("FFB6D-8OBB twin + refinement + recovery + each object grown, moved and (mugs) "
+                                   "turned to cover its observed points (this work)", [], True),
+    "ffb6d-all+refine": ("FFB6D-8OBB, all 11 views fused, + refinement (no recovery, no cover)",
+                         ["--views", "all", "--no-recover", "--no-fit", "--no-cover"], True),
+    "ffb6d-all+refine+recover+cover": ("FFB6D-8OBB, all 11 views fused, + refinement + recovery + cover",
+                                       ["--views", "all"], True),
     "planes": ("plane-based baseline twin (3.2.1, GT segmentation)", ["--oracle", "--method", "planes", "--no-refine"],
                False),
 }
-THESIS = {"ffb6d": "46.36 % (30 test scenes)", "ffb6d+refine": "-", "ffb6d+refine+recover": "-", "ffb6d-all+refine": "-",
-          "ffb6d-all+refine+recover": "-",
-          "planes": "65.01 % (50 scenes)"}
+THESIS = {name: "-" for name in VARIANTS} | {"ffb6d": "46.36 % (30 test scenes)", "planes": "65.01 % (50 scenes)"}
 
 
 def reconstruct(variant: str, frames: Path, bundle: Path, out: Path) -> tuple[dict, float]:
@@ -87,6 +89,35 @@ def reconstruct(variant: str, frames: Path, bundle: Path, out: Path) -> tuple[di
 def _summary(path: Path) -> tuple[dict, float]:
     data = json.loads(path.read_text())
     return data["summary"], sum(float(r.get("seconds", 0.0)) for r in data["scenes"])
+
+
+def twin_geometry(folders: list[Path], twins: Path) -> dict:
+    """Medians of :func:`recon.metrics.placement_errors` over every paired object of the
+    scenes' twins: centre error (mm), width and height ratios, per category, and the mug
+    handle yaw error (median and share within 20 degrees)."""
+    import numpy as np
+
+    from data.scene_spec import SceneSpec
+    from grasp.benchmark import DatabaseResolver
+    from recon.metrics import placement_errors
+
+    resolve = DatabaseResolver()
+    recs = []
+    for f in folders:
+        path = twins / f"{f.name}.json"
+        if path.is_file():
+            gt = SceneSpec.load(f / "scene.json")
+            recs += placement_errors(gt, SceneSpec.load(path), resolve(gt))
+
+    def medians(rows: list[dict]) -> dict:
+        return {"objects": len(rows), **{k: round(float(np.median([r[k] for r in rows])), 3) if rows else None
+                                         for k in ("centre_error_mm", "width_ratio", "height_ratio")}}
+
+    yaws = [r["handle_yaw_error_deg"] for r in recs if r["handle_yaw_error_deg"] is not None]
+    return {"all": medians(recs),
+            "per_category": {c: medians([r for r in recs if r["category"] == c]) for c in ("bottle", "bowl", "can", "mug")},
+            "mug_handle_yaw_error_deg_median": round(float(np.median(yaws)), 1) if yaws else None,
+            "mug_handle_within_20deg_percent": round(100 * float(np.mean(np.asarray(yaws) <= 20)), 1) if yaws else None}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         recon, t_recon = reconstruct(v, frames, args.bundle.resolve(), work / "twins")
         summary = run_benchmark([f / "scene.json" for f in folders], "recon", config, work / "grasp",
                                 twins=work / "twins", progress=True)
-        rows.append((v, recon, summary, t_recon))
+        rows.append((v, {**recon, "geometry": twin_geometry(folders, work / "twins")}, summary, t_recon))
     load1 = os.getloadavg()[0]
 
     lines = [
@@ -162,6 +193,20 @@ def main(argv: list[str] | None = None) -> int:
     for v, _, s, _ in rows:
         for r, n in s.reasons.items():
             lines.append(f"| {v} | {r} | {n} |")
+    lines += ["", "Twin geometry against the original scenes (objects paired by centre; medians): centre error "
+              "in the table plane, largest horizontal extent and height of the twin's box over the original's, "
+              "and the angle between a mug's handle axis in the twin and in the scene:", "",
+              "| twin | objects | centre error (mm) | width ratio | height ratio | width ratio bottle / bowl / can / mug "
+              "| mug handle yaw error (median, within 20°) |", "|---|---:|---:|---:|---:|---|---|"]
+    for v, recon, _, _ in rows:
+        g = recon["geometry"]
+        per = " / ".join("-" if g["per_category"][c]["width_ratio"] is None else f"{g['per_category'][c]['width_ratio']:.2f}"
+                         for c in ("bottle", "bowl", "can", "mug"))
+        yaw = ("-" if g["mug_handle_yaw_error_deg_median"] is None else
+               f"{g['mug_handle_yaw_error_deg_median']:.0f}°, {g['mug_handle_within_20deg_percent']:.0f}%")
+        a = g["all"]
+        lines.append(f"| {v} | {a['objects']} | {a['centre_error_mm']:.1f} | {a['width_ratio']:.2f} | "
+                     f"{a['height_ratio']:.2f} | {per} | {yaw} |" if a["objects"] else f"| {v} | 0 | - | - | - | - | - |")
     lines += [
         "",
         "Reconstruction seconds (all scenes, including the metrics and their stability simulation): "
@@ -177,8 +222,33 @@ def main(argv: list[str] | None = None) -> int:
     ]
     text = "\n".join(lines)
     write_text_atomic(args.result, text)
+    write_text_atomic(args.result.with_suffix(".json"), json.dumps(
+        figures(rows, len(folders), args.bundle.name, cpu_model(), (load0, load1)), indent=1) + "\n")
     print(text)
     return 0
+
+
+def figures(rows: list, n_scenes: int, bundle: str, machine: str, load: tuple[float, float]) -> dict:
+    """The table as ``{"rows": [{"twin", "network", "scenes", "views", "attempts",
+    "success_rate" (percent), "failures", "per_category" (percent), "scene_cd_mean_mm",
+    "scene_cd_median_mm", "unstable", "seconds_per_attempt"}]}``."""
+    out = []
+    for v, recon, s, t_recon in rows:
+        args = VARIANTS[v][1]
+        out.append({
+            "twin": v, "label": VARIANTS[v][0], "network": bundle if VARIANTS[v][2] else None,
+            "segmentation": "network" if VARIANTS[v][2] else "ground truth",
+            "scenes": n_scenes, "views": "all" if "all" in args else "top-down", "depth": "SimKinect",
+            "attempts": s.n_attempts, "success_rate": round(100 * s.success_rate, 2),
+            "failures": dict(s.reasons),
+            "per_category": {c: round(100 * d["rate"], 2) for c, d in s.per_category.items()},
+            "scene_cd_mean_mm": recon.get("scene_chamfer_mm_mean"),
+            "scene_cd_median_mm": recon.get("scene_chamfer_mm_median"),
+            "unstable": recon.get("unstable_scenes"), "seconds_per_attempt": round(s.mean_s, 3),
+            "twin_geometry": recon.get("geometry"),
+            "reconstruction_s": round(t_recon, 1), "thesis": THESIS[v],
+        })
+    return {"rows": out, "machine": machine, "load_average_before_after": [round(x, 2) for x in load]}
 
 
 if __name__ == "__main__":

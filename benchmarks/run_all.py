@@ -64,11 +64,13 @@ LONG = [
     ("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
      ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
     ("twin_grasp", "benchmarks.bench_twin_grasp",
-     ["--scenes", "10", "--variants", "ffb6d+refine,ffb6d+refine+recover", "--bundle", SHIPPED]),
-    # The shipped network's twins with and without the recovery of missed objects, beside the
-    # plane baseline on ground-truth segmentation, on the same 30 test scenes.
+     ["--scenes", "10", "--variants", "ffb6d+refine,ffb6d+refine+recover,ffb6d+refine+recover+cover",
+      "--bundle", SHIPPED]),
+    # The shipped network's twins as the thesis builds them and with recon's defaults (recovery
+    # of missed objects, cover of the observation), beside the plane baseline on ground-truth
+    # segmentation, on the same 30 test scenes.
     ("twin_grasp_30", "benchmarks.bench_twin_grasp",
-     ["--scenes", "30", "--variants", "ffb6d+refine,ffb6d+refine+recover,planes", "--bundle", SHIPPED,
+     ["--scenes", "30", "--variants", "ffb6d+refine+recover+cover,ffb6d+refine,planes", "--bundle", SHIPPED,
       "--result", "benchmarks/results/twin_grasp_30.md"]),
 ]
 

@@ -179,6 +179,38 @@ def per_object_chamfer(original: SceneSpec, twin: SceneSpec, db: ObjectDatabase,
     return out
 
 
+def placement_errors(original: SceneSpec, twin: SceneSpec, db: ObjectDatabase, twin_db: ObjectDatabase | None = None,
+                     by: Literal["auto", "instance", "centre"] = "auto") -> list[dict]:
+    """How each paired twin object's box sits against its original's (world frame).
+
+    One record per paired object: ``{"instance_id", "category", "centre_error_mm"`` (table
+    plane, xy), ``"width_ratio"`` (largest horizontal extent of the twin's box over the
+    original's), ``"height_ratio"``, ``"handle_yaw_error_deg"`` (mugs paired with mugs: the
+    angle between the canonical x axes, the handle's, projected on the table; else None)}.
+    """
+    twin_db = twin_db or db
+    twin_by_id = {o.instance_id: o for o in twin.objects}
+    orig_by_id = {o.instance_id: o for o in original.objects}
+
+    def extents(o, d) -> np.ndarray:  # world axis-aligned extents of the object's box
+        R = np.asarray(o.pose)[:3, :3]
+        return np.abs(R) @ (d.get(o.category, o.model_id).extents * np.asarray(o.mesh_scale))
+
+    out = []
+    for oid, tid in pair_objects(original, twin, by):
+        o, t = orig_by_id[oid], twin_by_id[tid]
+        eo, et = extents(o, db), extents(t, twin_db)
+        yaw = None
+        if o.category == t.category == "mug":
+            a, b = np.asarray(o.pose)[:2, 0], np.asarray(t.pose)[:2, 0]
+            yaw = abs(math.degrees(math.atan2(a[0] * b[1] - a[1] * b[0], float(a @ b))))
+        out.append({"instance_id": oid, "category": o.category,
+                    "centre_error_mm": 1000 * float(np.linalg.norm(np.subtract(t.position[:2], o.position[:2]))),
+                    "width_ratio": float(et[:2].max() / eo[:2].max()), "height_ratio": float(et[2] / eo[2]),
+                    "handle_yaw_error_deg": yaw})
+    return out
+
+
 @dataclass
 class Stability:
     """Outcome of the forward simulation of a twin: ``unstable`` = some object fell."""

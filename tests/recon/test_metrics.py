@@ -15,6 +15,7 @@ from recon.metrics import (
     object_surface_points,
     pair_objects,
     per_object_chamfer,
+    placement_errors,
     scene_chamfer,
     stability,
 )
@@ -48,6 +49,26 @@ def test_identical_scenes_have_zero_distance_and_a_shift_shows(small_scene, smal
     assert all(p["chamfer_mm"] == 0.0 for p in per[1:])
     cd = scene_chamfer(small_scene, shifted, small_db).mm
     assert 0.0 < cd < per[0]["chamfer_mm"]
+
+
+def test_placement_errors_of_a_moved_widened_turned_object(small_scene, small_db):
+    from data.conventions import quat_wxyz_from_matrix, rot_z
+
+    assert all(r["centre_error_mm"] == 0 and r["width_ratio"] == pytest.approx(1.0)
+               and r["height_ratio"] == pytest.approx(1.0)
+               for r in placement_errors(small_scene, small_scene, small_db, by="instance"))
+    objs = list(small_scene.objects)
+    k = next(i for i, o in enumerate(objs) if o.category == "mug")
+    o = objs[k]
+    R = rot_z(math.radians(30)) @ np.asarray(o.pose)[:3, :3]
+    objs[k] = replace(o, position=(o.position[0] + 0.003, o.position[1] - 0.004, o.position[2]),
+                      quaternion=tuple(quat_wxyz_from_matrix(R)), extents_scale=(1.0, 1.5, 1.0))
+    recs = {r["instance_id"]: r for r in placement_errors(small_scene, replace(small_scene, objects=objs), small_db,
+                                                          by="instance")}
+    r = recs[o.instance_id]
+    assert r["centre_error_mm"] == pytest.approx(5.0) and r["height_ratio"] == pytest.approx(1.5)
+    assert r["handle_yaw_error_deg"] == pytest.approx(30.0, abs=1e-6)
+    assert all(recs[i]["centre_error_mm"] == 0 for i in recs if i != o.instance_id)
 
 
 def test_surface_density_is_uniform_over_area(small_db):
