@@ -3,19 +3,20 @@
 Seen from above, an object's visible surface (a can's lid, a bowl's rim and inside, a mug's
 rim and handle) spans its whole footprint, so the depth gives a *lower bound* on where the
 object is: every point measured on it must lie inside its twin. The pose network's boxes
-break that bound often (on the 10 twin-grasp test scenes the shipped network's twin
-objects were a median 0.76 of the true width, bowls 0.2-0.4 of it, centres 1-4 cm off),
-and a grasp planned on a too-small or shifted twin closes beside the real object
+break that bound often (on the 30 twin-grasp test scenes the shipped network's twin
+objects were a median 0.73 of the true width, centres 12 mm off, mug handles 104 degrees
+off), and a grasp planned on a too-small or shifted twin closes beside the real object
 (``slipped``). :func:`cover_observations` mends that without trusting any learned
-quantity (one pass, a few milliseconds per object):
+quantity (one pass; 0.22 s per object on the 30 scenes, on 2 CPU cores, mostly the mug
+yaw search):
 
 1. **Observed points**: every view's valid depth pixels more than ``min_height_m`` above the
    fitted table plane, in the world frame, on a ``voxel_m`` grid (voxel centres).
 2. **Attribution**: Open3D DBSCAN (``cluster_eps_m``) groups the voxels into connected
    blobs. A blob goes to the twin objects whose footprint (the table projection of the
    box), grown by ``attach_m``, it touches, or whose centre lies inside its convex hull
-   (a bowl seen from above is a ring around a too-small twin); a blob touching several is split, each voxel
-   to the object whose footprint is nearest (ties: nearest centre); voxels farther than
+   (a bowl seen from above is a ring around a too-small twin); a blob touching several is
+   split, each voxel to the object whose footprint is nearest (ties: nearest centre); voxels farther than
    ``max_reach_m`` from their object's footprint are dropped (another, unexplained object).
 3. **Mug yaw** (mugs only; the network cannot see a handle's side reliably): the matched
    model's footprint (its surface samples seen from above) is rasterised on the voxel grid
@@ -36,8 +37,8 @@ quantity (one pass, a few milliseconds per object):
 
 Objects are first set upright (the smallest rotation taking canonical y to world up, as
 the refinement would); those tilted more than ``max_tilt_deg`` are left alone (a lying
-object's box axes are not the table's). Each object's record says what changed (``shift_mm``, ``growth``,
-``yaw_change_deg``, ``voxels``) or why nothing did.
+object's box axes are not the table's). Each object's record says what changed
+(``shift_mm``, ``growth``, ``yaw_change_deg``, ``voxels``) or why nothing did.
 
 Frames: world z up, metres; the camera poses are ``T_world_from_cv`` (OpenCV camera).
 """
@@ -70,14 +71,15 @@ if TYPE_CHECKING:
 class CoverConfig:
     """Settings of :func:`cover_observations` (metres unless noted; see the module docstring).
 
-    ``enabled``: False keeps the matched boxes (the thesis's pipeline).
-    ``percentile``: the robust range of an object's points runs from this percentile to
+    ``enabled``: False keeps the matched boxes (the thesis's pipeline). ``min_height_m``,
+    ``voxel_m``, ``cluster_eps_m``, ``attach_m``, ``max_reach_m``, ``max_shift_m``: steps 1,
+    2 and 4 of the module docstring. ``percentile``: the robust range of an object's points runs from this percentile to
     ``100 - percentile`` (per axis); ``min_voxels``: objects with fewer attributed voxels
     are left alone; ``max_growth``: bound on each axis' growth factor (dimensionless);
     ``edge_margin_m``: added to each end of that range (voxel centres lie up to half a voxel
     inside the surface); ``height_slack_m``: a twin taller than its points' top by more
-    than this is lowered to it; ``table_band_m``: points this close to the plane are table seen from the camera (free
-    space above it); ``mug_yaw_step_deg``: spacing of the mug yaws tried (degrees);
+    than this is lowered to it; ``table_band_m``: points this close to the plane are table
+    seen from the camera (free space above it); ``mug_yaw_step_deg``: spacing of the mug yaws tried (degrees);
     ``mug_max_shift_m``: bound on the mug's shift during that search; ``free_space_weight``:
     cost of a model footprint cell on seen table against a missed observed cell;
     ``max_tilt_deg``: objects tilted up to this are first set upright, those tilted more are
@@ -112,8 +114,9 @@ class CoverConfig:
             raise ValueError(f"CoverConfig.max_growth must be >= 1, got {self.max_growth!r}")
         if not (isinstance(self.min_voxels, int) and self.min_voxels >= 1):
             raise ValueError(f"CoverConfig.min_voxels must be an integer >= 1, got {self.min_voxels!r}")
-        if self.attach_m < 0 or self.mug_max_shift_m < 0 or self.free_space_weight < 0:
-            raise ValueError("CoverConfig: attach_m, mug_max_shift_m and free_space_weight must be >= 0")
+        for name in ("attach_m", "mug_max_shift_m", "free_space_weight", "edge_margin_m", "height_slack_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"CoverConfig.{name} must be >= 0, got {getattr(self, name)!r}")
         if not 0 < self.mug_yaw_step_deg <= 180 or not 0 < self.table_band_m < self.min_height_m:
             raise ValueError("CoverConfig: mug_yaw_step_deg in (0, 180] and 0 < table_band_m < min_height_m needed")
 
