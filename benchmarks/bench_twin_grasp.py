@@ -87,8 +87,13 @@ def reconstruct(variant: str, frames: Path, bundle: Path, out: Path) -> tuple[di
 
 
 def _summary(path: Path) -> tuple[dict, float]:
+    """The recon CLI's summary, with the refinement's clearance its twins were built with
+    (``refine_clearance_mm``), and its seconds summed over the scenes."""
     data = json.loads(path.read_text())
-    return data["summary"], sum(float(r.get("seconds", 0.0)) for r in data["scenes"])
+    refinement = data.get("config", {}).get("refinement", {})
+    clearance = refinement.get("clearance_m") if data.get("config", {}).get("refine") else None
+    summary = {**data["summary"], "refine_clearance_mm": None if clearance is None else 1000 * clearance}
+    return summary, sum(float(r.get("seconds", 0.0)) for r in data["scenes"])
 
 
 def twin_geometry(folders: list[Path], twins: Path) -> dict:
@@ -178,15 +183,17 @@ def main(argv: list[str] | None = None) -> int:
         "Every object is the target once; plan and execute in the twin, then replay the joint trajectory in "
         "the original scene; success is judged there.",
         "",
-        "| twin | unstable twins | scene CD mean (mm) | attempts | success | per category (bottle / bowl / can / mug) "
-        "| thesis | s per attempt |",
-        "|---|---:|---:|---:|---:|---|---|---:|",
+        "| twin | objects kept apart (mm) | unstable twins | scene CD mean (mm) | attempts | success "
+        "| per category (bottle / bowl / can / mug) | thesis | s per attempt |",
+        "|---|---:|---:|---:|---:|---:|---|---|---:|",
     ]
     for v, recon, s, _ in rows:
         cats = " / ".join(f"{100 * s.per_category[c]['rate']:.0f}%" if c in s.per_category else "-"
                           for c in ("bottle", "bowl", "can", "mug"))
         cd = recon.get("scene_chamfer_mm_mean")
-        lines.append(f"| {VARIANTS[v][0]} | {recon.get('unstable_scenes')} / {recon.get('simulated_scenes')} | "
+        gap = recon.get("refine_clearance_mm")
+        lines.append(f"| {VARIANTS[v][0]} | {'-' if gap is None else f'{gap:g}'} | "
+                     f"{recon.get('unstable_scenes')} / {recon.get('simulated_scenes')} | "
                      f"{'-' if cd is None else f'{cd:.2f}'} | {s.n_attempts} | **{100 * s.success_rate:.1f}%** | {cats} | "
                      f"{THESIS[v]} | {s.mean_s:.2f} |")
     lines += ["", "Failure reasons:", "", "| twin | " + " | ".join(["reason", "attempts"]) + " |", "|---|---|---:|"]
@@ -245,6 +252,7 @@ def figures(rows: list, n_scenes: int, bundle: str, machine: str, load: tuple[fl
             "scene_cd_mean_mm": recon.get("scene_chamfer_mm_mean"),
             "scene_cd_median_mm": recon.get("scene_chamfer_mm_median"),
             "unstable": recon.get("unstable_scenes"), "seconds_per_attempt": round(s.mean_s, 3),
+            "refine_clearance_mm": recon.get("refine_clearance_mm"),
             "twin_geometry": recon.get("geometry"),
             "reconstruction_s": round(t_recon, 1), "thesis": THESIS[v],
         })

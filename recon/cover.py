@@ -83,7 +83,8 @@ class CoverConfig:
     ``mug_max_shift_m``: bound on the mug's shift during that search; ``free_space_weight``:
     cost of a model footprint cell on seen table against a missed observed cell;
     ``max_tilt_deg``: objects tilted up to this are first set upright, those tilted more are
-    left alone (degrees).
+    left alone (degrees); ``max_anisotropy``: the height's scale factor over the model is at
+    most this times the larger horizontal one (dimensionless).
     """
 
     enabled: bool = True
@@ -103,6 +104,7 @@ class CoverConfig:
     mug_max_shift_m: float = 0.02
     free_space_weight: float = 1.0
     max_tilt_deg: float = 45.0
+    max_anisotropy: float = 2.0
 
     def __post_init__(self) -> None:
         for name in ("min_height_m", "voxel_m", "cluster_eps_m", "max_reach_m", "max_shift_m"):
@@ -110,6 +112,8 @@ class CoverConfig:
                 raise ValueError(f"CoverConfig.{name} must be positive, got {getattr(self, name)!r}")
         if not 0 <= self.percentile < 50:
             raise ValueError(f"CoverConfig.percentile must be in [0, 50), got {self.percentile!r}")
+        if not self.max_anisotropy >= 1:
+            raise ValueError(f"CoverConfig.max_anisotropy must be >= 1, got {self.max_anisotropy!r}")
         if not self.max_growth >= 1:
             raise ValueError(f"CoverConfig.max_growth must be >= 1, got {self.max_growth!r}")
         if not (isinstance(self.min_voxels, int) and self.min_voxels >= 1):
@@ -328,8 +332,14 @@ def cover_object(obj: PlacedObject, extents: np.ndarray, points: np.ndarray, pla
     # highest points is too tall (the one direction in which a box may shrink)
     f_h = top / mesh[1] if (top > mesh[1] or top < mesh[1] - cfg.height_slack_m) else 1.0
     f_h = float(np.clip(f_h, 1.0 / cfg.max_growth, cfg.max_growth))
+    # A box far taller for its width than its model (a stray detection given a neighbour's
+    # points: measured in the demo, a mug 2.7 times its model's height that fell over in every
+    # twin attempt) is held to max_anisotropy; this may lower it below its points' top.
+    es = np.asarray(obj.extents_scale, dtype=np.float64) * obj.scale
+    width_factor = max(es[0] * f_u, es[2] * f_v)
+    f_h = min(f_h, cfg.max_anisotropy * width_factor / es[1])
     growth = (float(f_u), float(f_h), float(f_v))
-    changed = bool(np.linalg.norm(shift) > 1e-4 or max(growth) > 1.0 + 1e-3 or yaw_change != 0.0)
+    changed = bool(np.linalg.norm(shift) > 1e-4 or max(abs(g - 1.0) for g in growth) > 1e-3 or yaw_change != 0.0)
     record = {"changed": changed, "voxels": int(len(points)), "shift_mm": round(1000 * float(np.linalg.norm(shift)), 2),
               "growth": [round(g, 4) for g in growth], "yaw_change_deg": round(math.degrees(yaw_change), 2)}
     if not changed:

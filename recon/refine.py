@@ -50,13 +50,17 @@ log = logging.getLogger(__name__)
 class RefineConfig:
     """Refinement settings (metres, degrees).
 
-    ``clearance_m`` gap left between separated hulls; ``max_iterations`` separation sweeps
-    per scale level; ``directions`` in-plane directions tried per push.
+    ``clearance_m`` gap left between separated hulls (hulls closer than half of it count as
+    overlapping): 5 mm, as the scene sampler leaves between objects; at 1 mm the grasp
+    planner's lift check (a 2 mm octree of the neighbours) found twin objects in contact
+    and could not lift them (22 of 203 twin attempts failed so on the 30 test scenes);
+    ``max_iterations`` separation sweeps per scale level; ``directions`` in-plane
+    directions tried per push.
     """
 
     upright: bool = True
     support_clearance_m: float = 0.0005
-    clearance_m: float = 0.001
+    clearance_m: float = 0.005
     max_iterations: int = 30
     max_translation_m: float = 0.04
     shrink_step: float = 0.02

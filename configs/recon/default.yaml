@@ -26,7 +26,7 @@ support:
   iterations: 1000
   max_tilt_deg: 10.0
 refinement:
-  clearance_m: 0.001
+  clearance_m: 0.005     # twin objects kept 5 mm apart, as the scene sampler keeps them
   max_iterations: 30
   max_translation_m: 0.04
   shrink_step: 0.02

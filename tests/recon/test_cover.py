@@ -74,6 +74,36 @@ def test_a_turned_and_shifted_mug_is_laid_back_over_its_footprint(small_db):
     assert np.linalg.norm(shift - true_shift) <= 1.5 * cfg.voxel_m
 
 
+def test_height_follows_the_top_but_a_tower_is_held_to_the_anisotropy_bound(small_db):
+    """From above, the points' top is the object's top: a can's twin grows to it. A stray
+    box given a tall neighbour's points would grow into a tower that falls in the twin: its
+    height scale stays within ``max_anisotropy`` times its width scale."""
+    from recon.cover import cover_object
+    from recon.support import TablePlane
+
+    cfg = CoverConfig()
+    plane = TablePlane(np.array([0.0, 0.0, 1.0]), 0.0)
+    can = small_db.models("can")[0]
+    w, h = can.extents[0], can.extents[1]
+    rng = np.random.default_rng(0)
+    r, t = w / 2 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
+
+    def placed(extents_scale):
+        T = upright_pose(0.0, 0.0, h * extents_scale[1] / 2, 0.0)
+        from data.scene_spec import PlacedObject
+
+        return PlacedObject.from_pose("can", can.model_id, T, extents_scale=extents_scale)
+
+    lid = np.stack([r * np.cos(t), r * np.sin(t), np.full(400, h)], axis=1)  # the true lid, seen from above
+    short, rec = cover_object(placed((1.0, 0.8, 1.0)), can.extents, lid, plane, cfg)
+    assert short.extents_scale[1] == pytest.approx(1.0, abs=0.02), rec  # grown to the top
+    tower_points = lid * np.array([1.0, 1.0, 3.0])  # a top three times the can's height
+    tower, rec = cover_object(placed((1.0, 1.0, 1.0)), can.extents, tower_points, plane, cfg)
+    assert tower.extents_scale[1] == pytest.approx(cfg.max_anisotropy * max(tower.extents_scale[0], tower.extents_scale[2]))
+    assert rec["growth"][1] == pytest.approx(cfg.max_anisotropy * max(rec["growth"][0], rec["growth"][2]), abs=1e-3)
+    assert rec["growth"][1] < 2.5  # not the 3x its points asked for
+
+
 def test_config_rejects_bad_values():
     with pytest.raises(ValueError, match="percentile"):
         CoverConfig(percentile=60.0)
