@@ -32,7 +32,9 @@ yaw search):
    ``max_shift_m`` in all). Bottles, bowls and cans are round: one growth factor for both
    horizontal axes. Nothing shrinks across: an observation bounds the object from inside.
    The height is set to the points' ``100 - percentile`` height above the table when the
-   box is lower, or taller by more than ``height_slack_m`` (from above, the top is seen).
+   box is lower, or taller by more than ``height_slack_m`` (from above, the top is seen),
+   but the height's scale stays within ``max_anisotropy`` times the width's (a stray box
+   given a tall neighbour's points would become a tower that falls in the twin).
 5. The object is set back on the plane (:func:`recon.support.rest_on_plane`).
 
 Objects are first set upright (the smallest rotation taking canonical y to world up, as
