@@ -61,7 +61,7 @@ from data.conventions import (
     rot_z,
     tilt_deg,
 )
-from recon.recover import footprint
+from recon.recover import convex_hull_xy, footprint, voxel_means
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
@@ -136,19 +136,6 @@ class DepthObservation:
     camera_pose: np.ndarray
 
 
-def _voxel_centres(pts: np.ndarray, size: float) -> np.ndarray:
-    """Mean of the points (n, d) in each occupied cell of a ``size`` grid."""
-    if len(pts) == 0:
-        return pts
-    keys = np.floor(pts / size).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    n = int(inverse.max()) + 1
-    centres = np.zeros((n, pts.shape[1]))
-    np.add.at(centres, inverse, pts)
-    return centres / np.bincount(inverse, minlength=n)[:, None]
-
-
 def observed_voxels(views: list[DepthObservation], plane: TablePlane, cfg: CoverConfig
                     ) -> tuple[np.ndarray, np.ndarray]:
     """((n, 3) world centres of the ``voxel_m`` voxels holding points more than
@@ -166,7 +153,7 @@ def observed_voxels(views: list[DepthObservation], plane: TablePlane, cfg: Cover
         table.append(pts[np.abs(h) < cfg.table_band_m, :2])
     above = np.concatenate(world) if world else np.zeros((0, 3))
     seen = np.concatenate(table) if table else np.zeros((0, 2))
-    return _voxel_centres(above, cfg.voxel_m), _voxel_centres(seen, cfg.voxel_m)
+    return voxel_means(above, cfg.voxel_m)[0], voxel_means(seen, cfg.voxel_m)[0]
 
 
 def polygon_distance(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -182,18 +169,6 @@ def polygon_distance(xy: np.ndarray, poly: np.ndarray) -> np.ndarray:
     nearest = a[None] + t[..., None] * edge[None]
     dist = np.linalg.norm(xy[:, None, :] - nearest, axis=2).min(axis=1)
     return np.where(inside, 0.0, dist)
-
-
-def _hull(xy: np.ndarray) -> np.ndarray:
-    """(k, 2) counter-clockwise convex hull of points (n, 2); empty if degenerate."""
-    from scipy.spatial import ConvexHull, QhullError
-
-    if len(xy) < 3:
-        return xy[:0]
-    try:
-        return xy[ConvexHull(xy).vertices]
-    except QhullError:
-        return xy[:0]
 
 
 def attribute_voxels(voxels: np.ndarray, footprints: list[np.ndarray], centres: np.ndarray,
@@ -212,7 +187,7 @@ def attribute_voxels(voxels: np.ndarray, footprints: list[np.ndarray], centres: 
     for label in range(int(labels.max()) + 1 if len(labels) else 0):
         idx = np.nonzero(labels == label)[0]
         touches = (dist[idx] <= cfg.attach_m).any(axis=0)
-        hull = _hull(xy[idx])
+        hull = convex_hull_xy(xy[idx])
         if len(hull) >= 3:  # a ring (a bowl seen from above) around a too-small twin touches it too
             touches |= polygon_distance(centres[:, :2], hull) == 0
         touched = np.nonzero(touches)[0]

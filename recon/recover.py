@@ -117,13 +117,34 @@ def footprint(R: np.ndarray, centre: np.ndarray, extents: np.ndarray) -> np.ndar
     """(k, 2) convex polygon (counter-clockwise) of a world box's projection onto the table (xy)."""
     signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
     corners = (signs * extents / 2) @ R.T + centre
-    xy = corners[:, :2]
+    return convex_hull_xy(corners[:, :2])
+
+
+def convex_hull_xy(xy: np.ndarray) -> np.ndarray:
+    """(k, 2) counter-clockwise convex hull of points (n, 2); empty when degenerate (fewer
+    than 3 points, or all on a line)."""
     from scipy.spatial import ConvexHull, QhullError
 
+    if len(xy) < 3:
+        return xy[:0]
     try:
         return xy[ConvexHull(xy).vertices]
-    except QhullError:  # a degenerate (flat) footprint
+    except QhullError:
         return xy[:0]
+
+
+def voxel_means(points: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
+    """(mean of the points (n, d) in each occupied cell of a ``size`` grid (m, d), the cell
+    index of every point (n,))."""
+    if len(points) == 0:
+        return points[:0], np.zeros(0, dtype=np.int64)
+    keys = np.floor(points / size).astype(np.int64)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    n = int(inverse.max()) + 1
+    centres = np.zeros((n, points.shape[1]))
+    np.add.at(centres, inverse, points)
+    return centres / np.bincount(inverse, minlength=n)[:, None], inverse
 
 
 def polygon_area(poly: np.ndarray) -> float:
@@ -196,12 +217,7 @@ def cluster_points(world: np.ndarray, cfg: RecoveryConfig) -> list[tuple[np.ndar
 
     if len(world) == 0:
         return []
-    keys = np.floor(world / cfg.voxel_m).astype(np.int64)
-    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    centres = np.zeros((len(first), 3))
-    np.add.at(centres, inverse, world)
-    centres /= np.bincount(inverse, minlength=len(first))[:, None]
+    centres, inverse = voxel_means(world, cfg.voxel_m)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres))
     labels = np.asarray(pcd.cluster_dbscan(eps=cfg.cluster_eps_m, min_points=3, print_progress=False))
     point_labels = labels[inverse]

@@ -14,10 +14,12 @@ from recon.reconstruct import ReconConfig, load_scene_frames, reconstruct_scene
 from recon.recover import (
     RecoveryConfig,
     clip_convex,
+    convex_hull_xy,
     footprint_overlap,
     polygon_area,
     recover_detections,
     remove_duplicates,
+    voxel_means,
 )
 from recon.support import background_points, fit_table_plane
 
@@ -89,6 +91,27 @@ def test_footprint_overlap_of_squares():
     assert footprint_overlap(square, shifted) == pytest.approx(0.5)
     assert footprint_overlap(square, square * 0.5) == pytest.approx(1.0)  # the smaller one inside
     assert footprint_overlap(square, square + [2.0, 0.0]) == 0.0
+
+
+def test_convex_hull_xy_is_counter_clockwise_and_empty_when_degenerate():
+    pts = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5]], dtype=float)
+    hull = convex_hull_xy(pts)
+    assert len(hull) == 4 and polygon_area(hull) == pytest.approx(1.0)
+    x, y = hull[:, 0], hull[:, 1]
+    assert np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)) > 0  # signed area: counter-clockwise
+    assert len(convex_hull_xy(pts[:2])) == 0
+    assert len(convex_hull_xy(np.array([[0, 0], [1, 1], [2, 2.0]]))) == 0  # collinear
+
+
+def test_voxel_means_average_each_cell_and_index_every_point():
+    pts = np.array([[0.001, 0.001, 0.0], [0.003, 0.001, 0.0], [0.011, 0.0, 0.0]])
+    centres, inverse = voxel_means(pts, 0.004)
+    assert len(centres) == 2 and inverse.shape == (3,)
+    assert inverse[0] == inverse[1] != inverse[2]
+    np.testing.assert_allclose(centres[inverse[0]], [0.002, 0.001, 0.0])
+    np.testing.assert_allclose(centres[inverse[2]], pts[2])
+    empty, idx = voxel_means(pts[:0], 0.004)
+    assert empty.shape == (0, 3) and idx.shape == (0,)
 
 
 def test_reconstruction_restores_a_missed_object(recon_scene_dir, small_db, monkeypatch):
