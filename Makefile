@@ -4,6 +4,10 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTEST_ARGS ?=
+# Test processes (pytest-xdist): most tests are single-threaded Python (simulation, planning,
+# rendering), so two processes keep both cores of a 2-core machine busy. Whole files go to one
+# process (--dist loadfile), so a file's module fixtures are built once. TEST_WORKERS=0: serial.
+TEST_WORKERS ?= 2
 
 .PHONY: setup demo test bench lint lock clean-outputs
 
@@ -14,7 +18,7 @@ demo: setup
 	$(PY) -m scripts.demo --config configs/demo.yaml
 
 test: setup
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 bench: setup
 	$(PY) -m benchmarks.run_all
