@@ -41,7 +41,7 @@ from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from benchmarks.machine import cpu_model  # noqa: E402
+from benchmarks.harness import cpu_model  # noqa: E402
 from data.atomic import write_json_atomic, write_text_atomic  # noqa: E402
 from posenet.diagnostics import (  # noqa: E402
     MATCHED,

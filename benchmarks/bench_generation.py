@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from benchmarks.machine import cpu_model
+from benchmarks.harness import cpu_model, write_section
 
 RESULTS = Path(__file__).resolve().parent / "results" / "generation.md"
 
@@ -159,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     if not args.no_write:
         RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(text)
+        write_section(RESULTS, text)
     return 0
 
 

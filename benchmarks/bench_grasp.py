@@ -17,17 +17,15 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from benchmarks.harness import cpu_model, pin_threads, write_section
+
+pin_threads()  # one thread each: before numpy / torch create their pools
 
 import argparse  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
-
-from benchmarks.machine import cpu_model  # noqa: E402
-from data.atomic import write_text_atomic  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 BENCH_SCENES = Path("cache/datasets/bench")
@@ -152,7 +150,9 @@ def timing_section(args: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
-def success_section(args: argparse.Namespace) -> tuple[str, str]:
+def success_section(args: argparse.Namespace) -> tuple[str, str, dict]:
+    """(result tag, Markdown section, figures: ``success_rate`` in percent, ``attempts``,
+    ``by_category``, ``failures``, seconds per attempt) of one method's full benchmark."""
     from data.paths import cache_dir
     from grasp.benchmark import read_attempts, run_benchmark
     from grasp.config import load_config
@@ -179,7 +179,16 @@ def success_section(args: argparse.Namespace) -> tuple[str, str]:
     for o in failures:
         what = o["message"].split(" ({")[0].replace("|", "/")[:140]
         lines.append(f"| {o['scene_id']} | {o['target_id']} | {o['category']} | {o['reason']} | {what} |")
-    return tag, "\n".join(lines) + "\n"
+    figures = {
+        "method": method, "cost": config.antipodal.cost, "noisy": bool(args.noisy), "scenes": summary.n_scenes,
+        "attempts": summary.n_attempts, "success_rate": round(100 * summary.n_success / max(summary.n_attempts, 1), 2),
+        "by_category": {c: {"attempts": int(v["attempts"]), "success_rate": round(100 * v["rate"], 2)}
+                        for c, v in summary.per_category.items()},
+        "failures": dict(summary.reasons), "seconds_per_attempt": {"mean": round(summary.mean_s, 2),
+                                                                   "median": round(summary.median_s, 2)},
+        "config_digest": summary.config_digest, "machine": cpu_model(), "load": [round(load0, 2), round(load1, 2)],
+    }
+    return tag, "\n".join(lines) + "\n", figures
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -199,14 +208,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-write", action="store_true", help="print only; do not update the results file")
     args = parser.parse_args(argv)
     if args.success:
-        tag, text = success_section(args)
+        tag, text, figures = success_section(args)
         path = RESULTS / f"grasp_{tag}.md"
     else:
-        text = timing_section(args)
+        text, figures = timing_section(args), None
         path = RESULTS / "grasp.md"
     print(text)
     if not args.no_write:
-        write_text_atomic(path, text)
+        write_section(path, text, figures)
         print(f"wrote {path}")
 
 

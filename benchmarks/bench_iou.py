@@ -12,9 +12,9 @@ from __future__ import annotations
 
 import os
 
-# One core: set before numpy creates its thread pools.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+from benchmarks.harness import cpu_model, pin_threads, write_section
+
+pin_threads(force=True)  # one thread each, whatever the caller set: before numpy / torch create their pools
 
 import argparse  # noqa: E402
 import math  # noqa: E402
@@ -28,8 +28,6 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from benchmarks.machine import cpu_model  # noqa: E402
-from data.atomic import write_text_atomic  # noqa: E402
 from data.conventions import make_sRT  # noqa: E402
 from posenet.metrics import FrameResult, compute_pose_map_modes, iou_3d_batch  # noqa: E402
 
@@ -175,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     text = run(args.pairs, args.frames, args.repeats)
     print(text)
     if not args.no_write:
-        write_text_atomic(RESULTS, text)
+        write_section(RESULTS, text)
     return 0
 
 

@@ -35,8 +35,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from benchmarks.machine import cpu_model  # noqa: E402
-from data.atomic import write_text_atomic  # noqa: E402
+from benchmarks.harness import (
+    cpu_model,  # noqa: E402
+    write_section,  # noqa: E402
+)
 from posenet.losses import PoseLoss  # noqa: E402
 from posenet.network.ffb6d import FFB6D, FFB6DConfig  # noqa: E402
 from posenet.network.synthetic import synthetic_box_batch  # noqa: E402
@@ -197,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     text = run(args.threads, args.tiny_iterations, args.full_iterations, args.skip_full, args.gpu_iterations)
     print(text)
     if not args.no_write:
-        write_text_atomic(RESULTS, text)
+        write_section(RESULTS, text)
     return 0
 
 

@@ -28,8 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.machine import cpu_model
-from data.atomic import write_text_atomic
+from benchmarks.harness import cpu_model, write_section
 from data.objects.database import THESIS_COUNTS, ObjectDatabase, _build_one, plan_procedural, scale_counts
 
 RESULTS = Path(__file__).resolve().parent / "results" / "objects.md"
@@ -177,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         text = "\n".join(lines) + "\n"
         print(text)
         if not args.no_write:
-            write_text_atomic(RESULTS, text)
+            write_section(RESULTS, text)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

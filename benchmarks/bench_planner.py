@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from benchmarks.harness import cpu_model, pin_threads, write_section
+
+pin_threads()  # one thread each: before numpy / torch create their pools
 
 import argparse  # noqa: E402
 import platform  # noqa: E402
@@ -27,9 +28,6 @@ from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-
-from benchmarks.machine import cpu_model  # noqa: E402
-from data.atomic import write_text_atomic  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results" / "planner.md"
 
@@ -227,7 +225,7 @@ def main(argv: list[str] | None = None) -> None:
     ])
     print(section)
     if not args.no_write:
-        write_text_atomic(RESULTS, section)
+        write_section(RESULTS, section)
 
 
 if __name__ == "__main__":

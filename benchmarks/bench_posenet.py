@@ -35,8 +35,10 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from benchmarks.machine import cpu_model  # noqa: E402
-from data.atomic import write_text_atomic  # noqa: E402
+from benchmarks.harness import (
+    cpu_model,  # noqa: E402
+    write_section,  # noqa: E402
+)
 from data.sampling import InputConfig  # noqa: E402
 from posenet.network import FFB6D, FFB6DConfig  # noqa: E402
 from posenet.network.synthetic import synthetic_box_batch  # noqa: E402
@@ -201,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
                   "need `python -m benchmarks.bench_posenet --device cuda` on a GPU machine."]
     text = "\n".join(lines) + "\n"
     print(text)
-    write_text_atomic(args.out, text)
+    write_section(args.out, text)
     return 0
 
 

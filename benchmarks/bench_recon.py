@@ -29,8 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.machine import cpu_model
-from data.atomic import write_text_atomic
+from benchmarks.harness import cpu_model, write_section
 
 RESULTS = Path(__file__).resolve().parent / "results" / "recon.md"
 DEFAULT_DATASET = Path("cache/datasets/bench")
@@ -283,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     text = run(args.dataset, args.db, args.scenes, args.study, args.repeats)
     print(text)
     if not args.no_write:
-        write_text_atomic(RESULTS, text)
+        write_section(RESULTS, text)
     return 0
 
 

@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import os
 
-# One core: set before numpy / OpenCV / torch create their thread pools.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ[_var] = "1"
+from benchmarks.harness import cpu_model, pin_threads, write_section
+
+pin_threads(force=True)  # one thread each, whatever the caller set: before numpy / torch create their pools
 
 import argparse  # noqa: E402
 import platform  # noqa: E402
@@ -26,8 +26,6 @@ import numba  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from benchmarks.machine import cpu_model  # noqa: E402
-from data.atomic import write_text_atomic  # noqa: E402
 from data.simkinect import KinectNoiseParams, add_kinect_noise, add_kinect_noise_reference  # noqa: E402
 from data.simkinect.fast import noise_from_draws, noise_from_draws_numpy  # noqa: E402
 from data.simkinect.normals import standard_normal  # noqa: E402
@@ -198,7 +196,7 @@ def main(argv: list[str] | None = None) -> None:
     section = run(args.repeats, args.reference_frames, args.torch_batch)
     print(section)
     if not args.no_write:
-        write_text_atomic(RESULTS, section)
+        write_section(RESULTS, section)
 
 
 if __name__ == "__main__":

@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from benchmarks.harness import cpu_model, pin_threads, write_section
+
+pin_threads()  # one thread each: before numpy / torch create their pools
 
 import argparse  # noqa: E402
 import json  # noqa: E402
@@ -41,8 +42,6 @@ import shlex  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
-
-from data.atomic import write_text_atomic  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 RESULT = REPO / "benchmarks" / "results" / "twin_grasp.md"
@@ -134,7 +133,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--result", type=Path, default=RESULT, help="Markdown section to write")
     args = ap.parse_args(argv)
 
-    from benchmarks.machine import cpu_model
     from grasp.benchmark import run_benchmark
     from grasp.config import load_config
 
@@ -228,9 +226,7 @@ def main(argv: list[str] | None = None) -> int:
         "",
     ]
     text = "\n".join(lines)
-    write_text_atomic(args.result, text)
-    write_text_atomic(args.result.with_suffix(".json"), json.dumps(
-        figures(rows, len(folders), args.bundle.name, cpu_model(), (load0, load1)), indent=1) + "\n")
+    write_section(args.result, text, figures(rows, len(folders), args.bundle.name, cpu_model(), (load0, load1)))
     print(text)
     return 0
 

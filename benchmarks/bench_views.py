@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.atomic import write_text_atomic
+from benchmarks.harness import write_section
 from data.conventions import CATEGORY_NAMES, MUG_CLASS_ID
 from posenet.diagnostics import best_match, up_axis_error_deg, width_ratio, yaw_error_deg
 from posenet.metrics import (
@@ -242,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=RESULT, help="Markdown section to write")
     args = parser.parse_args(argv)
     text = run(args.results.resolve())
-    write_text_atomic(args.out, text)
+    write_section(args.out, text)
     print(text)
     return 0
 

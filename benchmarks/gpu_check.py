@@ -125,7 +125,7 @@ def timed(fn: Callable[[], object], iterations: int, device: torch.device, warmu
 
 
 def device_info(device: torch.device, dry_run: bool) -> dict[str, Any]:
-    from benchmarks.machine import cpu_model
+    from benchmarks.harness import cpu_model
 
     info: dict[str, Any] = {
         "type": device.type,

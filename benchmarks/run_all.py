@@ -1,8 +1,10 @@
 """``make bench``: run the benchmark scripts and assemble ``benchmarks/BENCHMARKS.md``.
 
 Every script writes its own section to ``benchmarks/results/<topic>.md`` (with the machine,
-the command and the figures); this script runs the quick ones and concatenates all
-sections, so a figure in BENCHMARKS.md always comes from a script's latest output.
+the command and the figures) and its figures to ``<topic>.json``
+(:func:`benchmarks.harness.write_section`); this script runs the quick ones of the registry
+(:data:`SECTIONS`) and concatenates all sections, so a figure in BENCHMARKS.md always comes
+from a script's latest output.
 
 The long experiments (training the tiny model for 30 minutes, the 50-scene grasp
 benchmark, reconstruction of the 30 test scenes) are not rerun by default: they are run
@@ -21,64 +23,77 @@ import platform
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.machine import cpu_model
+from benchmarks.harness import machine, write_section
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
 OUT = HERE / "BENCHMARKS.md"
 
-# (section file stem, module, extra args); order = order in BENCHMARKS.md
-QUICK = [
-    ("objects", "benchmarks.bench_objects", []),
-    ("generation", "benchmarks.bench_generation", []),
-    ("simkinect", "benchmarks.bench_simkinect", []),
-    ("iou", "benchmarks.bench_iou", []),
-    ("network", "benchmarks.bench_network", []),
-    ("posenet", "benchmarks.bench_posenet", []),
-    ("planner", "benchmarks.bench_planner", []),
-]
 SHIPPED = "models/ffb6d_8obb_tabletop.pt"
 TINY_FROM_SHIPPED_RUN = ["--config", "configs/posenet/tiny.yaml", "--name", "tiny", "--skip-fit", "--out",
                          "outputs/posenet/shipped", "--ckpt", "outputs/posenet/shipped/checkpoints/steps/step0001240.ckpt"]
-LONG = [
-    # The shipped run (<= 2 h); its step-1240 checkpoint is the tiny preset's end state.
-    ("posenet_shipped_result", "benchmarks.train_tiny",
-     ["--config", "configs/posenet/shipped.yaml", "--name", "shipped", "--export", SHIPPED]),
-    ("posenet_tiny_result", "benchmarks.train_tiny", TINY_FROM_SHIPPED_RUN),
-    ("posenet_trained", "benchmarks.bench_posenet",
-     ["--bundle", SHIPPED, "--frames", "cache/datasets/bench/test", "--sizes", "tiny",
-      "--out", "benchmarks/results/posenet_trained.md"]),
-    ("views", "benchmarks.bench_views", ["--results", "outputs/posenet/shipped/test_results/pred"]),
-    ("failures", "benchmarks.bench_failures", ["--bundle", SHIPPED]),
-    ("failures_tiny", "benchmarks.bench_failures",
-     ["--bundle", "outputs/posenet/shipped/model_tiny.pt", "--out", "benchmarks/results/failures_tiny.md",
-      "--json", "benchmarks/results/failures_tiny.json"]),
-    ("recon", "benchmarks.bench_recon", ["--study"]),
-    ("grasp", "benchmarks.bench_grasp", []),
-    ("grasp_oracle_contact_patch", "benchmarks.bench_grasp", ["--success", "oracle", "--cost", "contact_patch"]),
-    ("grasp_antipodal_contact_patch", "benchmarks.bench_grasp", ["--success", "antipodal", "--cost", "contact_patch"]),
-    ("grasp_antipodal_contact_patch_noisy", "benchmarks.bench_grasp",
-     ["--success", "antipodal", "--cost", "contact_patch", "--noisy"]),
-    ("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
-     ["--success", "antipodal", "--cost", "between_fingers", "--limit", "20"]),
-    ("twin_grasp", "benchmarks.bench_twin_grasp",
-     ["--scenes", "10", "--variants", "ffb6d+refine,ffb6d+refine+recover,ffb6d+refine+recover+cover",
-      "--bundle", SHIPPED]),
-    # The shipped network's twins as the thesis builds them and with recon's defaults (recovery
-    # of missed objects, cover of the observation), beside the plane baseline on ground-truth
-    # segmentation, on the same 30 test scenes.
-    ("twin_grasp_30", "benchmarks.bench_twin_grasp",
-     ["--scenes", "30", "--variants", "ffb6d+refine+recover+cover,ffb6d+refine,planes", "--bundle", SHIPPED,
-      "--result", "benchmarks/results/twin_grasp_30.md"]),
-]
 
-ORDER = ["objects", "generation", "simkinect", "iou", "network", "posenet", "posenet_trained", "posenet_tiny_result",
-         "posenet_shipped_result", "views", "failures", "failures_tiny",
-         "recon", "twin_grasp_30", "twin_grasp", "grasp_oracle_contact_patch", "grasp_oracle_between_fingers",
-         "grasp_antipodal_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_antipodal_between_fingers",
-         "grasp", "planner"]
+
+@dataclass(frozen=True)
+class Section:
+    """One section of BENCHMARKS.md: ``results/<name>.md`` (and ``.json``), written by
+    ``python -m <module> <args>``; ``long`` ones (training, 50-scene benchmarks: hours on
+    a 2-core CPU) run only with ``--all`` or ``--only``."""
+
+    name: str
+    module: str
+    args: tuple[str, ...] = ()
+    long: bool = False
+
+
+# The registry, in the order of BENCHMARKS.md.
+SECTIONS: tuple[Section, ...] = (
+    Section("objects", "benchmarks.bench_objects"),
+    Section("generation", "benchmarks.bench_generation"),
+    Section("simkinect", "benchmarks.bench_simkinect"),
+    Section("iou", "benchmarks.bench_iou"),
+    Section("network", "benchmarks.bench_network"),
+    Section("posenet", "benchmarks.bench_posenet"),
+    Section("posenet_trained", "benchmarks.bench_posenet",
+            ("--bundle", SHIPPED, "--frames", "cache/datasets/bench/test", "--sizes", "tiny",
+             "--out", "benchmarks/results/posenet_trained.md"), long=True),
+    # The shipped run's step-1240 checkpoint is the tiny preset's end state.
+    Section("posenet_tiny_result", "benchmarks.train_tiny", tuple(TINY_FROM_SHIPPED_RUN), long=True),
+    # The shipped run (<= 2 h).
+    Section("posenet_shipped_result", "benchmarks.train_tiny",
+            ("--config", "configs/posenet/shipped.yaml", "--name", "shipped", "--export", SHIPPED), long=True),
+    Section("views", "benchmarks.bench_views", ("--results", "outputs/posenet/shipped/test_results/pred"), long=True),
+    Section("failures", "benchmarks.bench_failures", ("--bundle", SHIPPED), long=True),
+    Section("failures_tiny", "benchmarks.bench_failures",
+            ("--bundle", "outputs/posenet/shipped/model_tiny.pt", "--out", "benchmarks/results/failures_tiny.md",
+             "--json", "benchmarks/results/failures_tiny.json"), long=True),
+    Section("recon", "benchmarks.bench_recon", ("--study",), long=True),
+    # The shipped network's twins with recon's defaults (top-down and all views fused), as the
+    # thesis builds them, and the plane baseline on ground-truth segmentation: the same 30 scenes.
+    Section("twin_grasp_30", "benchmarks.bench_twin_grasp",
+            ("--scenes", "30", "--variants",
+             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine,planes",
+             "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_30.md"), long=True),
+    Section("twin_grasp", "benchmarks.bench_twin_grasp",
+            ("--scenes", "10", "--variants", "ffb6d+refine,ffb6d+refine+recover,ffb6d+refine+recover+cover",
+             "--bundle", SHIPPED), long=True),
+    Section("grasp_oracle_contact_patch", "benchmarks.bench_grasp",
+            ("--success", "oracle", "--cost", "contact_patch"), long=True),
+    Section("grasp_oracle_between_fingers", "benchmarks.bench_grasp",
+            ("--success", "oracle", "--cost", "between_fingers", "--limit", "20"), long=True),
+    Section("grasp_antipodal_contact_patch", "benchmarks.bench_grasp",
+            ("--success", "antipodal", "--cost", "contact_patch"), long=True),
+    Section("grasp_antipodal_contact_patch_noisy", "benchmarks.bench_grasp",
+            ("--success", "antipodal", "--cost", "contact_patch", "--noisy"), long=True),
+    Section("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
+            ("--success", "antipodal", "--cost", "between_fingers", "--limit", "20"), long=True),
+    Section("grasp", "benchmarks.bench_grasp"),
+    Section("planner", "benchmarks.bench_planner"),
+)
+ORDER = [s.name for s in SECTIONS]
 
 # Where each figure of the thesis that the issues ask for stands in this file (section titles).
 THESIS_INDEX = [
@@ -93,13 +108,11 @@ THESIS_INDEX = [
 ]
 
 
-def machine() -> str:
-    cpu = cpu_model()
-    return f"{cpu}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}, Python {platform.python_version()}"
-
-
 def assemble() -> Path:
     sections = {p.stem: p.read_text().strip() for p in sorted(RESULTS.glob("*.md"))}
+    for name, text in sections.items():  # every section's figures also as JSON (its tables)
+        if not (RESULTS / f"{name}.json").is_file():
+            write_section(RESULTS / f"{name}.md", text)
     keys = [k for k in ORDER if k in sections] + sorted(k for k in sections if k not in ORDER)
     head = [
         "# Benchmarks",
@@ -107,7 +120,7 @@ def assemble() -> Path:
         "Every figure below is the latest output of a script under `benchmarks/`; each section",
         "names its command and the machine it ran on, and how our setup differs from the thesis",
         "where a thesis figure stands beside ours. Assembled by `python -m benchmarks.run_all`",
-        f"({time.strftime('%Y-%m-%d')}, assembled on: {machine()}).",
+        f"({time.strftime('%Y-%m-%d')}, assembled on: {machine()}, {platform.system()} {platform.release()}).",
         "",
         "No GPU was lent to the sessions that produced these figures: every number is from the",
         "2-core CPU machine each section names (GPU targets are left unmeasured, not estimated).",
@@ -132,16 +145,19 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     failures = []
     if not args.assemble:
-        jobs = QUICK + (LONG if args.all else [])
+        jobs = [s for s in SECTIONS if args.all or not s.long]
         if args.only:
             wanted = set(args.only.split(","))
-            jobs = [j for j in QUICK + LONG if j[0] in wanted]
+            unknown = wanted - set(ORDER)
+            if unknown:
+                parser.error(f"--only: unknown sections {sorted(unknown)}; choose from {ORDER}")
+            jobs = [s for s in SECTIONS if s.name in wanted]
         env = {**os.environ, "OMP_WAIT_POLICY": os.environ.get("OMP_WAIT_POLICY", "PASSIVE")}
-        for name, module, extra in jobs:
-            print(f"[bench] {name}: python -m {module} {' '.join(extra)}", flush=True)
-            rc = subprocess.run([sys.executable, "-m", module, *extra], env=env).returncode
+        for job in jobs:
+            print(f"[bench] {job.name}: python -m {job.module} {' '.join(job.args)}", flush=True)
+            rc = subprocess.run([sys.executable, "-m", job.module, *job.args], env=env).returncode
             if rc != 0:
-                failures.append(name)
+                failures.append(job.name)
     path = assemble()
     print(f"[bench] wrote {path}")
     if failures:

@@ -31,7 +31,6 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import shlex  # noqa: E402
 import subprocess  # noqa: E402
@@ -41,8 +40,10 @@ from pathlib import Path  # noqa: E402
 
 import yaml  # noqa: E402
 
-from benchmarks.machine import cpu_model  # noqa: E402
-from data.atomic import write_text_atomic  # noqa: E402
+from benchmarks.harness import (
+    cpu_model,  # noqa: E402
+    write_section,  # noqa: E402
+)
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
@@ -223,10 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["", f"Reports: `{out}/{evals}_pred/summary.md`, `{out}/{evals}_gtseg/summary.md`; bundle `{shipped}`"
               + ("." if args.ckpt is None else f", from `{args.ckpt}`.")]
     text = "\n".join(lines) + "\n"
-    write_text_atomic(result_md, text)
     payload = {**figures, "frames": n_frames, "train_minutes": None if fit_s is None else round(fit_s / 60, 1),
                "steps": steps, "bundle": str(shipped), "config": str(args.config), "machine": cpu_model()}
-    write_text_atomic(result_md.with_suffix(".json"), json.dumps(payload, indent=2) + "\n")
+    write_section(result_md, text, payload)
     print(text)
     return 0
 

@@ -186,10 +186,10 @@ def test_scan_sees_the_project():
     """The scan finds the packages and resolves the import forms it claims to."""
     modules = load_modules()
     graph = import_graph(modules)
-    assert {"grasp.benchmark", "grasp.config", "posenet", "data.sim", "benchmarks.machine"} <= set(modules)
+    assert {"grasp.benchmark", "grasp.config", "posenet", "data.sim", "benchmarks.harness"} <= set(modules)
     assert "grasp.config" in graph["grasp.benchmark"]  # a module-level import
     assert "grasp.config" in graph["grasp.transfer"]
-    assert "benchmarks.machine" in graph["benchmarks.bench_grasp"]
+    assert "benchmarks.harness" in graph["benchmarks.bench_grasp"]
     assert "scripts.demo_report" in graph["scripts.demo"]  # a function-local import
     assert modules["posenet"].lazy_exports["Detection"] == "posenet.detection"
     assert "posenet.detection" in graph["posenet"]  # the lazy __init__'s TYPE_CHECKING imports
