@@ -23,12 +23,10 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-import yaml
-
 from data.physics import PhysicsConfig
+from data.typed_config import from_dict, read_yaml
 from grasp.antipodal import COST_VARIANTS, AntipodalConfig
 from grasp.planner import PlannerConfig
 from grasp.robot import FINGER_MAX, RobotConfig
@@ -323,18 +321,9 @@ class GraspConfig:
 
 def config_from_dict(raw: dict[str, Any], where: str = "grasp config") -> GraspConfig:
     """A :class:`GraspConfig` from a mapping (a YAML document); errors name ``where`` and the key."""
-    from data.config import from_dict  # here, not at the top: data.config imports SAPIEN
-
     return from_dict(GraspConfig, raw or {}, where)
 
 
 def load_config(path: str | os.PathLike[str]) -> GraspConfig:
     """Read ``configs/grasp/<name>.yaml``; errors name the file and the key."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"grasp config not found: {path}")
-    try:
-        raw = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: invalid YAML ({e})") from None
-    return config_from_dict(raw, str(path))
+    return config_from_dict(read_yaml(path, "grasp config"), str(path))

@@ -44,10 +44,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import yaml
 
-from data.config import from_dict
 from data.scene_spec import SceneSpec, TableSpec
+from data.typed_config import from_dict, read_yaml
 from recon.baselines.planes import PlanesConfig
 from recon.cover import CoverConfig
 from recon.fit import FitConfig
@@ -115,22 +114,11 @@ class ReconConfig:
     @classmethod
     def from_yaml(cls, path: str | os.PathLike[str], **overrides: Any) -> ReconConfig:
         """Read a YAML config (unknown keys are errors naming the key and the file)."""
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"recon config not found: {path}")
-        try:
-            raw = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ValueError(f"{path}: invalid YAML ({e})") from None
-        raw.update(overrides)
-        return build_config(cls, raw, str(path))
+        raw = {**read_yaml(path, "recon config"), **overrides}
+        return from_dict(cls, raw, str(path))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
-
-
-# Configs are read by the data package's reader (hint-led, errors name file and key).
-build_config = from_dict
 
 
 @dataclass
@@ -406,4 +394,4 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
 
 
 __all__ = ["ReconConfig", "ReconResult", "reconstruct_scene", "load_scene_frames", "load_ground_truth",
-           "scene_folders", "build_config", "PoseNoise"]
+           "scene_folders", "PoseNoise"]

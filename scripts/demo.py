@@ -37,7 +37,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
+from data.typed_config import add_config_arguments, from_dict, parse_config, read_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,11 +60,8 @@ class DemoConfig:
 
     @classmethod
     def load(cls, path: str) -> DemoConfig:
-        raw = yaml.safe_load(Path(path).read_text()) or {}
-        unknown = set(raw) - set(cls.__dataclass_fields__)
-        if unknown:
-            raise ValueError(f"{path}: unknown keys {sorted(unknown)}")
-        return cls(**raw)
+        """Read ``configs/demo.yaml`` (unknown keys and wrong types are errors naming the key)."""
+        return from_dict(cls, read_yaml(path, "demo config"), str(path))
 
 
 class Demo:
@@ -218,10 +215,10 @@ class Demo:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--config", default="configs/demo.yaml")
+    add_config_arguments(parser, default="configs/demo.yaml", what="demo config")
     parser.add_argument("--fresh", action="store_true", help="forget finished stages (keeps the data)")
-    args = parser.parse_args(argv)
-    demo = Demo(DemoConfig.load(args.config))
+    args, cfg = parse_config(parser, DemoConfig, argv, default="configs/demo.yaml", what="demo config")
+    demo = Demo(cfg)
     if args.fresh:
         for m in demo.done_dir.glob("*"):
             if m.name != "data":

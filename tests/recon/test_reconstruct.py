@@ -12,13 +12,13 @@ import yaml
 from config_checks import assert_carries, set_leaves
 
 from data.nocs_format import read_frame
+from data.typed_config import from_dict
 from recon.collision import penetration_depth, pose_hulls
 from recon.cover import CoverConfig
 from recon.metrics import evaluate_twin, scene_chamfer
 from recon.oracle import OracleConfig, PoseNoise, oracle_detections
 from recon.reconstruct import (
     ReconConfig,
-    build_config,
     load_ground_truth,
     load_scene_frames,
     reconstruct_scene,
@@ -209,7 +209,7 @@ def test_config_errors_name_the_key(tmp_path):
         ReconConfig(method="magic")
     with pytest.raises(ValueError, match="views"):
         ReconConfig(views="sideways")
-    cfg = build_config(ReconConfig, {"oracle": {"noise": None}, "views": [0, 500]}, "inline")
+    cfg = from_dict(ReconConfig, {"oracle": {"noise": None}, "views": [0, 500]}, "inline")
     assert cfg.oracle.noise is None and cfg.views == [0, 500]
 
 
