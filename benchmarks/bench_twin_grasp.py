@@ -22,6 +22,8 @@ Variants:
   direction), then refined;
 * ``planes``: the plane-based baseline of 3.2.1 on ground-truth segmentation (its pose is its
   own; thesis 65.01 % on its 50 scenes).
+* ``planes-ffb6d``: the same baseline on the network's segmentation (each detection's class
+  and dense instance points; its pose is not used), the same input as the FFB6D twins.
 
 Attempts are kept under ``cache/twin_grasp/first<N>/<variant>[@<bundle stem>]/`` (a rerun
 resumes; another bundle gets its own folder); writes
@@ -64,6 +66,10 @@ VARIANTS = {
                                        ["--views", "all"], True),
     "planes": ("plane-based baseline twin (3.2.1, GT segmentation)", ["--oracle", "--method", "planes", "--no-refine"],
                False),
+    # The same baseline on the network's segmentation (its classes and dense instance points;
+    # not its poses), so both twin methods are compared on the same input.
+    "planes-ffb6d": ("plane-based baseline twin (3.2.1) on FFB6D-8OBB's segmentation",
+                     ["--method", "planes", "--no-refine"], True),
 }
 THESIS = {name: "-" for name in VARIANTS} | {"ffb6d": "46.36 % (30 test scenes)", "planes": "65.01 % (50 scenes)"}
 

@@ -219,6 +219,20 @@ def test_no_import_cycles():
     assert not cycles, "import cycles:\n" + "\n".join("  " + " -> ".join(c) for c in cycles)
 
 
+# What each package may import of the others (README, "Packages import one way").
+LAYERS = {"data": set(), "posenet": {"data"}, "recon": {"data", "posenet"}, "grasp": {"data"}}
+
+
+def test_packages_import_one_way_as_the_readme_says():
+    """``data`` imports no other package, ``posenet`` only ``data``, ``recon`` ``data`` and
+    ``posenet``, ``grasp`` only ``data``: a twin reaches grasping as a SceneSpec file."""
+    graph = import_graph(load_modules())
+    wrong = sorted(f"{src} -> {dst}" for src, dsts in graph.items() for dst in dsts
+                   if (a := src.split(".")[0]) in LAYERS and (b := dst.split(".")[0]) in LAYERS
+                   and a != b and b not in LAYERS[a])
+    assert not wrong, "imports against the layering:\n  " + "\n  ".join(wrong)
+
+
 def test_grasp_config_does_not_load_the_simulator():
     """``import grasp.config`` (what ``python -m grasp`` needs for its options) loads none
     of SAPIEN, MPlib, Open3D or torch."""

@@ -226,7 +226,8 @@ def compute_pose_map_modes(
     results = {}
     for m in modes:
         iou_ap, pose_ap = _aps_for_mode(
-            frames, groups, pair_iou[m], classes, t_grid, d_grid, s_grid, pose_t, use_matches_for_pose
+            frames, groups, pair_iou[m], classes=classes, iou_grid=t_grid, degree_grid=d_grid, shift_grid=s_grid,
+            pose_iou_index=pose_t, use_matches=use_matches_for_pose,
         )
         results[m] = PoseMAPResult(
             iou_mode=m,
@@ -299,7 +300,20 @@ def _group_ious(frames: Sequence[FrameResult], groups: list[_Group], mode: str) 
     )
 
 
-def _aps_for_mode(frames, groups, pair_iou, classes, t_grid, d_grid, s_grid, pose_t, use_matches):
+def _aps_for_mode(frames: Sequence[FrameResult], groups: list[_Group], pair_iou: np.ndarray, *,
+                  classes: tuple[int, ...], iou_grid: np.ndarray, degree_grid: np.ndarray, shift_grid: np.ndarray,
+                  pose_iou_index: int, use_matches: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(IoU AP (classes, IoU thresholds), pose AP (classes, degree thresholds, shift
+    thresholds)) of one IoU mode.
+
+    ``pair_iou`` holds every (prediction, ground truth) IoU of every group, flattened in
+    group order (each group's block starts at ``_Group.pair_start``). Predictions match
+    ground truths greedily by score at each IoU threshold of ``iou_grid``. With
+    ``use_matches`` (NOCS's protocol), the pose errors are computed only between the
+    predictions and ground truths matched at ``iou_grid[pose_iou_index]``; otherwise between
+    all of them. A class without ground truth stays NaN (out of the mean); a class whose
+    ground truth none matched at the pose IoU gets pose AP 0."""
+    t_grid, d_grid, s_grid, pose_t = iou_grid, degree_grid, shift_grid, pose_iou_index
     nt, nd, ns = len(t_grid), len(d_grid), len(s_grid)
     per_class = {
         c: {"iou_tp": [], "iou_scores": [], "pose_tp": [], "pose_scores": [], "n_gt": 0, "n_gt_pose": 0}
