@@ -482,12 +482,18 @@ def sample_candidates(sampler: AntipodalSampler, scene: PlanningScene,
 
 
 def plan_grasp(planner: GraspPlanner, scene: PlanningScene, q_start: np.ndarray, sampler: AntipodalSampler,
-               cfg: ExecutionConfig) -> SearchResult:
+               cfg: ExecutionConfig, candidates: list[GraspCandidate] | None = None) -> SearchResult:
     """Sample candidates on ``scene`` and plan them in cost order until one works.
 
     ``planner`` must be configured with ``scene`` (:meth:`PlanningScene.configure`).
+    ``candidates``: ranked grasps proposed elsewhere (a learned grasp network) to plan
+    instead of the sampler's; they pass the same checks (``cfg``) and the planner.
     """
-    candidates, rejections = sample_candidates(sampler, scene, cfg)
+    proposed = candidates is not None
+    if proposed:
+        candidates, rejections = list(candidates), {}
+    else:
+        candidates, rejections = sample_candidates(sampler, scene, cfg)
     n_valid = len(candidates)
     if cfg.reject_foreign_between and candidates:
         from scipy.spatial import cKDTree
@@ -506,6 +512,9 @@ def plan_grasp(planner: GraspPlanner, scene: PlanningScene, q_start: np.ndarray,
         kept = [c for c in candidates if not sweep_collides(c, target, d, cfg.sweep_margin, sampler.gripper)]
         rejections["sweep_collides"] = len(candidates) - len(kept)
         candidates = kept
+    if not candidates and proposed:
+        msg = f"none of the {n_valid} proposed candidates passed the checks ({rejections})"
+        return SearchResult(None, n_valid, 0, NO_CANDIDATE, msg, rejections)
     if not candidates:
         alone = scene.target_alone()
         graspable = bool(sample_candidates(sampler, alone, cfg)[0]) if n_valid == 0 else True
@@ -525,7 +534,7 @@ def plan_grasp(planner: GraspPlanner, scene: PlanningScene, q_start: np.ndarray,
         q_pre = _with_arm(q_start, pre.final)
         appr = planner.plan_approach(cand.pose_world, q_pre, ignore_clouds=[TARGET_CLOUD])
         if not appr.ok:
-            status = STATUS_IK_FAILED if "IK failed" in appr.message or "joint limit" in appr.message else appr.status
+            status = STATUS_IK_FAILED if appr.unreachable else appr.status
             failures.append((status, f"approach: {appr.message}"))
             continue
         if cfg.check_lift_before:
@@ -621,16 +630,18 @@ def hold_and_measure(world: GraspWorld, target_id: int, approach: ApproachState,
 def grasp_in_world(world: GraspWorld, scene: PlanningScene, planner: GraspPlanner, sampler: AntipodalSampler,
                    exec_cfg: ExecutionConfig, success_cfg: SuccessConfig, outcome: GraspOutcome,
                    target_id: int, executor: Executor | None = None,
-                   target_pose_now: Callable[[], np.ndarray] | None = None) -> AttemptResult:
+                   target_pose_now: Callable[[], np.ndarray] | None = None,
+                   candidates: list[GraspCandidate] | None = None) -> AttemptResult:
     """Search, execute and judge a grasp of ``target_id`` in ``world`` planned on ``scene``.
 
-    ``executor`` continues a recording (the baseline's exploration moves come first).
+    ``executor`` continues a recording (the baseline's exploration moves come first);
+    ``candidates`` replace the sampler's (:func:`plan_grasp`).
     """
     executor = executor or Executor(world)
     t0 = time.perf_counter()
     outcome.stage = "plan"
     scene.configure(planner)
-    search = plan_grasp(planner, scene, world.robot.get_qpos(), sampler, exec_cfg)
+    search = plan_grasp(planner, scene, world.robot.get_qpos(), sampler, exec_cfg, candidates)
     outcome.timings["plan_s"] = outcome.timings.get("plan_s", 0.0) + time.perf_counter() - t0
     outcome.n_candidates, outcome.n_tried = search.n_candidates, search.n_tried
     outcome.extra["rejections"] = search.rejections

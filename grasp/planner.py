@@ -111,7 +111,10 @@ class Trajectory:
     ``positions`` / ``velocities``: (T, 7) rad and rad/s of the arm joints sampled every
     ``time_step`` seconds, the first row the start and the last the goal; (0, 7) when
     ``status`` is not ``"success"``. ``status`` is ``"success"``, ``"ik_failed"`` or
-    ``"planning_failed"``; ``message`` is MPlib's own wording.
+    ``"planning_failed"``; ``message`` is MPlib's own wording (or ours). ``unreachable``:
+    a failed straight line whose waypoint has no IK solution within the joint limits (its
+    status stays ``"planning_failed"``; the grasp search counts such an approach as
+    ``"ik_failed"``).
     """
 
     positions: np.ndarray
@@ -119,6 +122,7 @@ class Trajectory:
     time_step: float
     status: str
     message: str = ""
+    unreachable: bool = False
 
     @property
     def ok(self) -> bool:
@@ -137,8 +141,8 @@ class Trajectory:
         return self.positions[-1]
 
     @classmethod
-    def failure(cls, status: str, message: str, time_step: float) -> Trajectory:
-        return cls(np.zeros((0, 7)), np.zeros((0, 7)), time_step, status, message)
+    def failure(cls, status: str, message: str, time_step: float, unreachable: bool = False) -> Trajectory:
+        return cls(np.zeros((0, 7)), np.zeros((0, 7)), time_step, status, message, unreachable)
 
 
 def status_from_mplib(message: str) -> str:
@@ -430,10 +434,10 @@ class GraspPlanner:
             sol = np.asarray(sol, dtype=np.float64)
             if not ok:
                 return Trajectory.failure(STATUS_PLANNING_FAILED, f"straight line: IK failed at waypoint {k}/{n}",
-                                          cfg.time_step)
+                                          cfg.time_step, unreachable=True)
             if np.any(sol < lo - 1e-6) or np.any(sol > hi + 1e-6):
                 return Trajectory.failure(STATUS_PLANNING_FAILED, f"straight line: joint limit at waypoint {k}/{n}",
-                                          cfg.time_step)
+                                          cfg.time_step, unreachable=True)
             if np.abs(sol - current).max() > cfg.max_joint_step:
                 return Trajectory.failure(STATUS_PLANNING_FAILED,
                                           f"straight line: joint jump at waypoint {k}/{n} (singularity)", cfg.time_step)

@@ -90,6 +90,10 @@ def test_unreachable_pose_reports_ik_failure(planner):
     assert traj.positions.shape == (0, 7)
     with pytest.raises(ValueError, match="no samples"):
         _ = traj.final
+    # A straight line out of reach: planning failed, marked unreachable (the grasp search's
+    # ik_failed), unlike a straight line that only collides (below).
+    line = planner.plan_straight(goal, REST)
+    assert line.status == STATUS_PLANNING_FAILED and line.unreachable and "IK failed" in line.message
 
 
 def test_planning_is_deterministic(assets):
@@ -174,7 +178,7 @@ def test_obstacle_cloud_blocks_ik_and_straight_lines(planner):
     planner.set_point_cloud(wall, name="wall")
     assert planner.cloud_names == ("wall",)
     straight = planner.plan_straight(goal, REST)
-    assert straight.status == STATUS_PLANNING_FAILED and "collision" in straight.message
+    assert straight.status == STATUS_PLANNING_FAILED and "collision" in straight.message and not straight.unreachable
     around = planner.plan_to_pose(goal, REST)  # RRTConnect goes over the wall
     assert around.ok
     assert not any(planner.in_collision(with_arm(REST, q)) for q in around.positions)
