@@ -85,7 +85,7 @@ def time_method(method: str, paths: list[Path], attempts: int, config) -> dict:
     """Run ``attempts`` attempts of ``method`` (in scene order) and time each."""
     from data.scene_spec import SceneSpec
     from grasp.benchmark import DatabaseResolver, run_attempt
-    from grasp.robot import PandaAssets
+    from grasp.panda_assets import PandaAssets
 
     resolve = DatabaseResolver()
     assets = PandaAssets.ensure(config.world.robot.tcp_offset)

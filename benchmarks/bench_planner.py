@@ -176,7 +176,7 @@ def main(argv: list[str] | None = None) -> None:
     import torch
 
     from grasp.antipodal import AntipodalConfig, preprocess_cloud
-    from grasp.robot import PandaAssets
+    from grasp.panda_assets import PandaAssets
 
     load0 = os.getloadavg()[0]
     PandaAssets.ensure()

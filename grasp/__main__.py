@@ -25,7 +25,7 @@ def _add_assets(parser: argparse.ArgumentParser) -> None:
 
 
 def _run_assets(args: argparse.Namespace) -> int:
-    from grasp.robot import PandaAssets, regenerate_shipped_srdf
+    from grasp.panda_assets import PandaAssets, regenerate_shipped_srdf
 
     if args.regenerate_srdf:
         path = regenerate_shipped_srdf(verbose=not args.quiet)

@@ -296,7 +296,7 @@ def run_benchmark(scene_paths: str | os.PathLike[str] | Sequence[str | os.PathLi
 
         total = sum(len(s.objects) for s in specs)
         bar = tqdm(total=total, initial=total - len(todo), desc=f"grasp {method}", unit="attempt")
-    from grasp.robot import PandaAssets
+    from grasp.panda_assets import PandaAssets
 
     assets = PandaAssets.ensure(cfg.world.robot.tcp_offset)
     try:

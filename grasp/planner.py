@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from data.conventions import matrix_from_quat_wxyz, quat_wxyz_from_matrix
-from grasp.robot import TCP_LINK, PandaAssets, RobotConfig
+from grasp.panda_assets import TCP_LINK, PandaAssets
+from grasp.robot import RobotConfig
 
 STATUS_SUCCESS = "success"
 STATUS_IK_FAILED = "ik_failed"

@@ -49,7 +49,7 @@ from grasp.world import GraspWorld
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
-    from grasp.robot import PandaAssets
+    from grasp.panda_assets import PandaAssets
 
 
 def object_surface(obj, model, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -29,7 +29,8 @@ from data.conventions import tilt_deg
 from data.scene_spec import SceneSpec
 from data.sim import SimScene, build_scene, new_scene
 from grasp.config import WorldConfig
-from grasp.robot import PandaAssets, PandaRobot, load_panda
+from grasp.panda_assets import PandaAssets
+from grasp.robot import PandaRobot, load_panda
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase

@@ -41,7 +41,7 @@ from grasp.world import GraspWorld
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
     from data.scene_spec import SceneSpec
-    from grasp.robot import PandaAssets
+    from grasp.panda_assets import PandaAssets
 
 EXPLORE_CLOUD = "observed"
 """Planner cloud name of everything observed, while exploring."""

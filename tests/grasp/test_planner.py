@@ -7,6 +7,7 @@ import pytest
 import sapien
 from scipy.spatial.transform import Rotation
 
+from grasp.panda_assets import PandaAssets
 from grasp.planner import (
     STATUS_IK_FAILED,
     STATUS_PLANNING_FAILED,
@@ -17,7 +18,7 @@ from grasp.planner import (
     resample_uniform,
     status_from_mplib,
 )
-from grasp.robot import PandaAssets, RobotConfig, load_panda
+from grasp.robot import RobotConfig, load_panda
 
 REST = np.array(RobotConfig().rest_qpos)
 

@@ -12,19 +12,15 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from grasp.gripper import PANDA_GRIPPER
-from grasp.robot import (
-    ARM_JOINTS,
-    FINGER_JOINTS,
-    FINGER_LINKS,
+from grasp.panda_assets import (
     SHIPPED_SRDF,
     TCP_LINK,
     PandaAssets,
-    RobotConfig,
     _collision_key,
-    load_panda,
     pybullet_panda_dir,
     srdf_collision_key,
 )
+from grasp.robot import ARM_JOINTS, FINGER_JOINTS, FINGER_LINKS, RobotConfig, load_panda
 
 
 def physics_scene(timestep: float = 1 / 500) -> sapien.Scene:
