@@ -16,15 +16,11 @@ def main(argv: list[str] | None = None) -> int:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
 
+    from data import generate as generate_cli
     from data.objects import cli as objects_cli
 
     objects_cli.add_arguments(sub.add_parser("objects", help="build the object database"))
-    try:
-        from data import generate as generate_cli
-    except ImportError:  # pragma: no cover - while the generator is being written
-        generate_cli = None
-    if generate_cli is not None:
-        generate_cli.add_arguments(sub.add_parser("generate", help="generate a dataset from a config"))
+    generate_cli.add_arguments(sub.add_parser("generate", help="generate a dataset from a config"))
 
     args = parser.parse_args(argv)
     try:

@@ -28,8 +28,9 @@ import numpy as np
 
 from data.atomic import remove_stale_temporaries, write_json_atomic
 from data.config import DatasetConfig
+from data.jsonio import read_json
 from data.nocs_format import is_frame_complete, write_frame
-from data.paths import default_object_db
+from data.paths import object_db_root
 from data.scene_spec import SceneSpec
 from data.scenes import SceneSampler, set_code
 from data.viewpoints import camera_poses
@@ -81,15 +82,14 @@ def open_object_db(cfg: DatasetConfig, progress: bool = True, build: bool = Fals
     if oc.root and not build:
         raise FileNotFoundError(f"objects.root {oc.root} holds no object database (no index.json); fix the path, "
                                 f"or pass --build-objects to build one there")
+    root = object_db_root(oc.root, seed=cfg.seed, counts_scale=oc.counts_scale, shapenet=bool(oc.shapenet))
     if oc.shapenet:
-        root = Path(oc.root) if oc.root else default_object_db(cfg.seed).with_name(f"shapenet-seed{cfg.seed}")
         if (root / "index.json").exists():
             return ObjectDatabase.open(root)
         from data.objects.shapenet import import_shapenet
 
         return import_shapenet(oc.shapenet, root, seed=cfg.seed)
     counts = THESIS_COUNTS if oc.counts_scale == 1.0 else scale_counts(THESIS_COUNTS, oc.counts_scale)
-    root = Path(oc.root) if oc.root else default_object_db(cfg.seed, oc.counts_scale)
     return ObjectDatabase.ensure(root, seed=cfg.seed, counts=counts, progress=progress)
 
 
@@ -98,7 +98,7 @@ def _check_dataset_config(out: Path, cfg: DatasetConfig) -> None:
     path = out / "dataset.json"
     want = json.loads(json.dumps(cfg.to_dict(), default=str))
     if path.exists():
-        have = json.loads(path.read_text()).get("config")
+        have = read_json(path, "the generated dataset's config").get("config")
         if have != want:
             diff = sorted(k for k in set(have or {}) | set(want) if (have or {}).get(k) != want.get(k))
             raise ValueError(f"{out} was generated with a different config (differs in {diff}); use another --out")

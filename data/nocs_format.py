@@ -20,7 +20,6 @@ and resumes from the first frame without a sidecar.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from data.conventions import (
     decode_nocs_coord_bgr,
     encode_nocs_coord_bgr,
 )
+from data.jsonio import read_json
 
 SIDECAR_VERSION = 1
 
@@ -264,12 +264,7 @@ def read_mask_png(path: Path) -> np.ndarray:
 
 def read_sidecar(path: Path) -> dict[str, Any]:
     """The parsed ``_meta.json``; clear errors for a missing, corrupt or incomplete file."""
-    if not path.exists():
-        raise FileNotFoundError(f"missing sidecar: {path}")
-    try:
-        d = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: corrupt JSON sidecar ({e})") from None
+    d = read_json(path, "frame sidecar")
     for key in ("intrinsics", "instances"):
         if key not in d:
             raise ValueError(f"{path}: sidecar has no field {key!r}")

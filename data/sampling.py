@@ -7,7 +7,9 @@ in training. All geometry is in the OpenCV camera frame, metres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, fields
+from typing import Any
 
 import cv2
 import numpy as np
@@ -50,6 +52,24 @@ class InputConfig:
             raise ValueError(f"InputConfig: foreground_fraction must be in [0, 1], got {self.foreground_fraction}")
         if not self.plane_margin >= 0.0:
             raise ValueError(f"InputConfig: plane_margin must be >= 0 metres, got {self.plane_margin}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain form (lists, ints, floats) for checkpoints and bundles; :meth:`from_dict` reads it."""
+        return {"image_size": [int(v) for v in self.image_size], "n_points": int(self.n_points),
+                "min_depth": float(self.min_depth), "max_depth": float(self.max_depth),
+                "foreground_fraction": float(self.foreground_fraction), "plane_margin": float(self.plane_margin)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> InputConfig:
+        """Inverse of :meth:`to_dict` (absent keys take the defaults: bundles written before a
+        field existed); ``ValueError`` naming unknown keys."""
+        unknown = sorted(set(d) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"input config: unknown keys {unknown}")
+        kw = dict(d)
+        if "image_size" in kw:
+            kw["image_size"] = tuple(int(v) for v in kw["image_size"])
+        return cls(**kw)
 
 
 def resize_intrinsics(K: np.ndarray, sx: float, sy: float) -> np.ndarray:

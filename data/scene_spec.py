@@ -8,7 +8,6 @@ centre origin, metres) after the uniform ``scale`` factor is applied to the mode
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from dataclasses import asdict, dataclass, field
@@ -24,6 +23,7 @@ from data.conventions import (
     quat_wxyz_from_matrix,
     tilt_deg,
 )
+from data.jsonio import read_json
 
 SCENE_SPEC_VERSION = 1
 
@@ -169,12 +169,7 @@ class SceneSpec:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> SceneSpec:
         path = Path(path)
-        try:
-            d = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise FileNotFoundError(f"scene spec not found: {path}") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not valid JSON ({e})") from None
+        d = read_json(path, "scene spec")
         try:
             return cls.from_dict(d)
         except (TypeError, ValueError) as e:

@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from data.conventions import tilt_deg
+from data.rotations import rotation_angle
 from grasp.config import SuccessConfig
 
 if TYPE_CHECKING:
@@ -155,8 +156,7 @@ def pose_velocity(T0: np.ndarray, T1: np.ndarray, dt: float) -> tuple[float, flo
     (4x4, world) in ``dt`` seconds."""
     if not dt > 0:
         raise ValueError(f"pose_velocity: dt must be positive, got {dt}")
-    dR = np.asarray(T1)[:3, :3] @ np.asarray(T0)[:3, :3].T
-    angle = math.acos(float(np.clip((np.trace(dR) - 1.0) / 2.0, -1.0, 1.0)))
+    angle = rotation_angle(np.asarray(T0)[:3, :3], np.asarray(T1)[:3, :3])
     return float(np.linalg.norm(np.asarray(T1)[:3, 3] - np.asarray(T0)[:3, 3])) / dt, angle / dt
 
 

@@ -39,13 +39,13 @@ _RENDER_KEEPALIVE: Any = None
 
 
 def keep_renderer_warm() -> None:
-    """Keep one tiny rendered scene alive for the rest of the process.
+    """Keep one 8x8 rendered scene, whose camera has taken a picture, alive for the rest of
+    the process (idempotent).
 
-    When the last SAPIEN scene with a renderer is freed, the renderer's pipelines go with
-    it, and the next scene's first picture rebuilds them: 10-13 s on the CPU (lavapipe)
-    for every attempt of the observation baseline, which builds a fresh world each time.
-    An 8x8 camera that has taken one picture keeps them (the first one still costs that
-    once per process).
+    It holds SAPIEN's renderer pipelines, which go with the last scene that renders: a
+    rendered world built after that (every attempt of the observation baseline builds one)
+    would rebuild them at its first picture, 10-13 s on the CPU (lavapipe). The process's
+    first picture still pays that once.
     """
     global _RENDER_KEEPALIVE
     if _RENDER_KEEPALIVE is None:

@@ -10,7 +10,7 @@ configs have three callback groups, each always present:
   folder, the newest training state (every ``every_n_train_steps`` steps, each epoch end and
   the stop); give ``checkpoint.dirpath`` so that ``fit --ckpt_path last`` finds it;
 * ``lr_monitor`` (:class:`~lightning.pytorch.callbacks.LearningRateMonitor`, per step, as ``train/lr``);
-* ``results`` (:class:`~posenet.module.PoseResultWriter`): ``predict`` writes one JSON per
+* ``results`` (:class:`~posenet.results_writer.PoseResultWriter`): ``predict`` writes one JSON per
   frame into ``results.output_dir``/{pred,gtseg}/ for ``python -m posenet evaluate``.
 
 ``data.image_size`` and ``data.n_points`` are linked from ``model.network`` (one source of
@@ -33,7 +33,8 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 
 from data.datamodule import PoseDataModule
 from posenet.checkpoints import LastCheckpoint
-from posenet.module import PoseModule, PoseResultWriter
+from posenet.module import PoseModule
+from posenet.results_writer import PoseResultWriter
 
 DEFAULT_MONITOR = "val/exact/10deg5cm"
 

@@ -59,8 +59,6 @@ def make_bundle(
     metadata: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The bundle dict (see the module docstring); tensors are detached, contiguous, on the CPU."""
-    from posenet.module import input_config_to_dict
-
     if len(class_names) != network.num_classes:
         raise ValueError(f"make_bundle: {len(class_names)} class names for {network.num_classes} classes")
     return {
@@ -68,7 +66,7 @@ def make_bundle(
         "format_version": BUNDLE_FORMAT_VERSION,
         "package_version": __version__,
         "network": network.to_dict(),
-        "inputs": input_config_to_dict(inputs),
+        "inputs": inputs.to_dict(),
         "voting": asdict(voting),
         "class_names": [str(c) for c in class_names],
         "state_dict": {k: v.detach().cpu().contiguous().clone() for k, v in state_dict.items()},
@@ -84,7 +82,6 @@ def bundle_from_checkpoint(ckpt: str | os.PathLike[str] | Mapping[str, Any], sou
     checkpoints without it fall back to the network config's image size and point count.
     """
     from posenet.module import class_names as default_class_names
-    from posenet.module import input_config_from_dict
 
     if not isinstance(ckpt, Mapping):
         source = source or str(ckpt)
@@ -100,7 +97,7 @@ def bundle_from_checkpoint(ckpt: str | os.PathLike[str] | Mapping[str, Any], sou
     voting = _voting_config(hp.get("voting", {}), source)
     extra = ckpt.get("posenet") or {}
     if "inputs" in extra:
-        inputs = input_config_from_dict(extra["inputs"])
+        inputs = InputConfig.from_dict(extra["inputs"])
     else:
         inputs = InputConfig(image_size=(network.image_width, network.image_height), n_points=network.n_points)
     names = list(extra.get("class_names") or default_class_names(network.num_classes))
@@ -155,10 +152,8 @@ def check_bundle(bundle: Mapping[str, Any], source: str = "<bundle>") -> dict[st
 
 def bundle_configs(bundle: Mapping[str, Any], source: str = "<bundle>") -> tuple[FFB6DConfig, InputConfig, VotingConfig]:
     """The typed network, input and voting configs of a checked bundle."""
-    from posenet.module import input_config_from_dict
-
     try:
-        inputs = input_config_from_dict(bundle["inputs"])
+        inputs = InputConfig.from_dict(bundle["inputs"])
     except (TypeError, ValueError) as err:
         raise ValueError(f"{source}: bad 'inputs': {err}") from None
     return _network_config(bundle["network"], source), inputs, _voting_config(bundle["voting"], source)

@@ -11,8 +11,8 @@ loss terms; on validation and test it also votes poses twice -- from the predict
 segmentation and from the ground-truth segmentation and instances (the thesis's "GTseg"
 rows, Table 3.2) -- and feeds two :class:`~posenet.metrics.PoseMAP` metrics, each with the
 exact and the NOCS-compatible 3D IoU. ``predict`` returns the same per-frame results
-(:class:`~posenet.metrics.FrameResult`), which :class:`PoseResultWriter` writes as JSON for
-``python -m posenet evaluate``.
+(:class:`~posenet.metrics.FrameResult`), which :class:`~posenet.results_writer.PoseResultWriter`
+writes as JSON for ``python -m posenet evaluate``.
 
 Logged names
 ------------
@@ -26,7 +26,8 @@ Logged names
 * ``<stage>/gtseg/<iou>/<metric>``: the same with ground-truth segmentation;
 * ``train/lr`` (through ``LearningRateMonitor``);
 * images ``val/boxes/<i>``: GT (green) and predicted (red) boxes projected into the first
-  validation batch's images, once per epoch (TensorBoard loggers only).
+  validation batch's images (:func:`~posenet.overlay.draw_box_overlay`), once per epoch
+  (TensorBoard loggers only).
 
 e.g. ``val/exact/iou50``, ``val/gtseg/nocs/10deg5cm``. Checkpoints monitor
 ``val/exact/10deg5cm`` by default (``posenet.cli``).
@@ -38,23 +39,21 @@ import logging
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict
-from pathlib import Path
 from typing import Any, Literal
 
-import cv2
 import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.callbacks import BasePredictionWriter
 from lightning.pytorch.loggers import TensorBoardLogger
 from torch import nn
 
-from data.conventions import CLASS_NAMES, NOCS_CORNER_SIGNS, box_corners
+from data.conventions import CLASS_NAMES
 from data.sampling import InputConfig
 from posenet.losses import PoseLoss, inverse_frequency_weights
-from posenet.metrics import FrameResult, write_frame_json
+from posenet.metrics import FrameResult
 from posenet.metrics.pose_map import PoseMAP
 from posenet.network import FFB6D, FFB6DConfig
+from posenet.overlay import draw_box_overlay
 from posenet.voting import VotedInstance, VotingConfig, vote_poses
 
 log = logging.getLogger(__name__)
@@ -325,14 +324,14 @@ class PoseModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         # What an exported bundle needs besides the weights (posenet.export).
         checkpoint["posenet"] = {
-            "inputs": input_config_to_dict(self.input_config),
+            "inputs": self.input_config.to_dict(),
             "class_names": class_names(self.network_config.num_classes),
         }
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         extra = checkpoint.get("posenet")
         if extra and "inputs" in extra:
-            self.input_config = input_config_from_dict(extra["inputs"])
+            self.input_config = InputConfig.from_dict(extra["inputs"])
         self._class_weights_fitted = self.hparams.class_weights == "inverse_frequency"
 
     # ------------------------------------------------------------------ images
@@ -385,25 +384,6 @@ def frame_results(batch: Mapping[str, Any], detections: Sequence[Sequence[VotedI
             )
         )
     return out
-
-
-def input_config_to_dict(cfg: InputConfig) -> dict[str, Any]:
-    """Plain form of an :class:`InputConfig` (lists, floats) for checkpoints and bundles."""
-    return {"image_size": [int(v) for v in cfg.image_size], "n_points": int(cfg.n_points),
-            "min_depth": float(cfg.min_depth), "max_depth": float(cfg.max_depth),
-            "foreground_fraction": float(cfg.foreground_fraction), "plane_margin": float(cfg.plane_margin)}
-
-
-def input_config_from_dict(d: Mapping[str, Any]) -> InputConfig:
-    """Inverse of :func:`input_config_to_dict`; ``ValueError`` naming unknown keys."""
-    known = {"image_size", "n_points", "min_depth", "max_depth", "foreground_fraction", "plane_margin"}
-    unknown = sorted(set(d) - known)
-    if unknown:
-        raise ValueError(f"input config: unknown keys {unknown}")
-    kw = dict(d)
-    if "image_size" in kw:
-        kw["image_size"] = tuple(int(v) for v in kw["image_size"])
-    return InputConfig(**kw)
 
 
 def _datamodule_inputs(dm: Any) -> InputConfig | None:
@@ -463,69 +443,3 @@ def label_pixel_counts(frame_sets: Sequence[Any], num_classes: int, max_frames: 
             cls_map[frame.mask == inst.instance_id] = inst.class_id
         counts += np.bincount(cls_map[frame.depth > 0], minlength=num_classes)
     return torch.from_numpy(counts)
-
-
-BOX_EDGES: tuple[tuple[int, int], ...] = tuple(
-    (i, j) for i in range(8) for j in range(i + 1, 8)
-    if int(np.sum(NOCS_CORNER_SIGNS[i] != NOCS_CORNER_SIGNS[j])) == 1
-)
-"""The 12 edges of a box in NOCS corner order (corner pairs differing in one sign)."""
-
-GT_COLOUR = (0, 200, 0)
-PRED_COLOUR = (230, 40, 40)
-
-
-def draw_box_overlay(
-    rgb: np.ndarray,
-    K: np.ndarray,
-    gt: Sequence[tuple[np.ndarray, np.ndarray]],
-    pred: Sequence[tuple[np.ndarray, np.ndarray]],
-) -> np.ndarray:
-    """A copy of ``rgb`` (H, W, 3) uint8 with boxes ``(sRT, scales)`` (camera frame)
-    projected by ``K``: ground truth in green, predictions in red. Edges with a corner
-    behind the camera are skipped."""
-    img = np.ascontiguousarray(rgb.copy())
-    for boxes, colour in ((gt, GT_COLOUR), (pred, PRED_COLOUR)):
-        for sRT, scales in boxes:
-            sRT = np.asarray(sRT, dtype=np.float64)
-            corners = box_corners(scales) @ sRT[:3, :3].T + sRT[:3, 3]
-            z = corners[:, 2]
-            uv = (corners @ np.asarray(K, dtype=np.float64).T)[:, :2] / np.maximum(z, 1e-9)[:, None]
-            for i, j in BOX_EDGES:
-                if z[i] <= 1e-3 or z[j] <= 1e-3:
-                    continue
-                p, q = uv[i], uv[j]
-                if not (np.isfinite(p).all() and np.isfinite(q).all()) or np.abs(np.r_[p, q]).max() > 1e5:
-                    continue
-                cv2.line(img, (int(round(p[0])), int(round(p[1]))), (int(round(q[0])), int(round(q[1]))),
-                         colour, 1, cv2.LINE_AA)
-    return img
-
-
-class PoseResultWriter(BasePredictionWriter):
-    """Writes ``predict``'s per-frame results as JSON for ``python -m posenet evaluate``.
-
-    ``<output_dir>/pred/<frame>.json`` (predicted segmentation) and, when the module
-    evaluates GTseg, ``<output_dir>/gtseg/<frame>.json``; ``<frame>`` is the frame id with
-    ``/`` replaced by ``__``. Nothing is written when ``output_dir`` is None.
-    """
-
-    def __init__(self, output_dir: str | None = None) -> None:
-        super().__init__(write_interval="batch")
-        self.output_dir = None if output_dir is None else Path(output_dir)
-        self.written = 0
-
-    def write_on_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, prediction: Any,
-                           batch_indices: Sequence[int] | None, batch: Any, batch_idx: int,
-                           dataloader_idx: int) -> None:
-        if self.output_dir is None:
-            return
-        for variant in ("pred", "gtseg"):
-            for k, frame in enumerate(prediction.get(variant) or []):
-                name = str(frame.image_id) if frame.image_id is not None else f"batch{batch_idx:06d}_{k:02d}"
-                write_frame_json(self.output_dir / variant / f"{name.replace('/', '__')}.json", frame)
-                self.written += variant == "pred"
-
-    def on_predict_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        if self.output_dir is not None and trainer.is_global_zero:
-            log.info("wrote %d frame results under %s (pred/, gtseg/)", self.written, self.output_dir)

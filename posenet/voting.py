@@ -48,6 +48,7 @@ import numpy as np
 import torch
 
 from data.conventions import ALWAYS_SYMMETRIC_CLASS_IDS, NOCS_CORNER_SIGNS
+from data.rotations import project_to_rotation_torch
 from data.umeyama import umeyama_batched
 
 logger = logging.getLogger(__name__)
@@ -282,16 +283,6 @@ class BoxFit:
     reason: list[str]
 
 
-def _proper_polar(M: torch.Tensor) -> torch.Tensor:
-    """Rotation (det +1) closest to each (n_box, 3, 3) matrix (Procrustes with reflection fix)."""
-    U, _, Vh = torch.linalg.svd(M)
-    d = torch.sign(torch.linalg.det(U) * torch.linalg.det(Vh))
-    d = torch.where(d == 0, torch.ones_like(d), d)
-    S = torch.ones(M.shape[0], 3, dtype=M.dtype, device=M.device)
-    S[:, 2] = d
-    return U @ torch.diag_embed(S) @ Vh
-
-
 @torch.no_grad()
 def fit_boxes_to_corners(
     corners: torch.Tensor,
@@ -314,7 +305,7 @@ def fit_boxes_to_corners(
     R = init.transform.R
     ext = torch.diagonal(R.transpose(1, 2) @ M, dim1=1, dim2=2) / 2.0
     for _ in range(refine_iterations):
-        R = _proper_polar(M * ext[:, None, :])  # M diag(e)
+        R = project_to_rotation_torch(M * ext[:, None, :])  # M diag(e)
         ext = torch.diagonal(R.transpose(1, 2) @ M, dim1=1, dim2=2) / 2.0
     fitted = t[:, None] + (C[None] * ext[:, None, :]) @ R.transpose(1, 2)
     rmse = ((fitted - Y) ** 2).sum(-1).mean(-1).sqrt()

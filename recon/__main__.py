@@ -102,20 +102,6 @@ def config_from_args(args: argparse.Namespace):
     return dataclasses.replace(cfg, **over)
 
 
-def dataset_db_root(cfg) -> Path:
-    """Folder of the object database a dataset config names (as :func:`data.generate.open_object_db`
-    chooses it, without building anything)."""
-    from data.paths import default_object_db
-
-    oc = cfg.objects
-    if oc.root:
-        return Path(oc.root)
-    if oc.shapenet:
-        return default_object_db(cfg.seed).with_name(f"shapenet-seed{cfg.seed}")
-    root = default_object_db(cfg.seed)
-    return root.with_name(f"{root.name}-x{oc.counts_scale:g}") if oc.counts_scale != 1.0 else root
-
-
 def find_database(frames: Path, explicit: str | None):
     """The object database: ``--db``, else the one the dataset above ``frames`` was made
     with (``dataset.json``). Opened read-only: a missing database is an error, never built."""
@@ -127,9 +113,13 @@ def find_database(frames: Path, explicit: str | None):
         meta = d / "dataset.json"
         if meta.is_file():
             from data.config import DatasetConfig, from_dict
+            from data.jsonio import read_json
+            from data.paths import object_db_root
 
-            cfg = from_dict(DatasetConfig, json.loads(meta.read_text())["config"], str(meta))
-            return ObjectDatabase.open(dataset_db_root(cfg))
+            cfg = from_dict(DatasetConfig, read_json(meta, "the generated dataset's config")["config"], str(meta))
+            oc = cfg.objects  # the folder data.generate.open_object_db chose for this config
+            return ObjectDatabase.open(object_db_root(oc.root, seed=cfg.seed, counts_scale=oc.counts_scale,
+                                                      shapenet=bool(oc.shapenet)))
     raise FileNotFoundError(f"no dataset.json in or above {frames}; pass --db <object database folder>")
 
 

@@ -22,12 +22,12 @@ The fused detections are in the world frame: match them with ``T_world_from_cam 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from data.conventions import is_symmetric, make_sRT, split_sRT
+from data.rotations import project_to_rotation, rotation_angle_deg, vector_angle_deg
 
 
 @dataclass(frozen=True)
@@ -67,21 +67,6 @@ def weighted_median(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return out
 
 
-def project_to_rotation(M: np.ndarray) -> np.ndarray:
-    """The rotation nearest (Frobenius) to a 3x3 matrix."""
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
-def _angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    return math.degrees(math.acos(float(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1.0, 1.0))))
-
-
-def _axis_angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return math.degrees(math.acos(float(np.clip(a @ b / (np.linalg.norm(a) * np.linalg.norm(b)), -1.0, 1.0))))
-
-
 def average_rotation(Rs: list[np.ndarray], w: np.ndarray, symmetric: bool, outlier_deg: float) -> np.ndarray:
     """Robust weighted mean rotation (see the module docstring); ``Rs[argmax w]`` gives the
     heading of a symmetric object."""
@@ -90,7 +75,7 @@ def average_rotation(Rs: list[np.ndarray], w: np.ndarray, symmetric: bool, outli
     if symmetric:
         ups = np.stack([R[:, 1] for R in Rs])
         up = (w[:, None] * ups).sum(0)
-        keep = np.array([_axis_angle_deg(u, up) <= outlier_deg for u in ups])
+        keep = np.array([vector_angle_deg(u, up) <= outlier_deg for u in ups])
         if keep.any():
             up = (w[keep, None] * ups[keep]).sum(0)
         up /= np.linalg.norm(up)
@@ -100,7 +85,7 @@ def average_rotation(Rs: list[np.ndarray], w: np.ndarray, symmetric: bool, outli
         x /= np.linalg.norm(x)
         return np.stack([x, up, np.cross(x, up)], axis=1)
     first = project_to_rotation(sum(wi * R for wi, R in zip(w, Rs, strict=True)))
-    keep = np.array([_angle_deg(R, first) <= outlier_deg for R in Rs])
+    keep = np.array([rotation_angle_deg(R, first) <= outlier_deg for R in Rs])
     if not keep.any():
         return first
     return project_to_rotation(sum(wi * R for wi, R, k in zip(w, Rs, keep, strict=True) if k))

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from data.conventions import backproject, make_sRT, split_sRT
+from data.rotations import so3_exp
 
 if TYPE_CHECKING:
     from data.nocs_format import Frame
@@ -90,17 +91,6 @@ class OracleConfig:
     def __post_init__(self) -> None:
         if self.erode_px < 0:
             raise ValueError(f"OracleConfig.erode_px must be >= 0, got {self.erode_px}")
-
-
-def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrix of the rotation vector ``w`` (3,), radians (Rodrigues)."""
-    w = np.asarray(w, dtype=np.float64)
-    a = float(np.linalg.norm(w))
-    if a < 1e-12:
-        return np.eye(3)
-    k = w / a
-    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * (K @ K)
 
 
 def perturb_pose(sRT: np.ndarray, scales: np.ndarray, noise: PoseNoise,

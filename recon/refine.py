@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from data.conventions import quat_wxyz_from_matrix
+from data.rotations import rodrigues
 from data.scene_spec import PlacedObject, SceneSpec
 from data.sim import StabilityConfig
 from recon.collision import PosedHulls, penetration_depth, pose_hulls, separating_translation
@@ -132,9 +133,7 @@ def upright_rotation(R: np.ndarray) -> tuple[np.ndarray, float]:
         s, c = 0.0, -1.0
     else:
         axis /= s
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    Ra = np.eye(3) + s * K + (1 - c) * (K @ K)
-    return Ra @ R, angle
+    return rodrigues(axis, c, s) @ R, angle
 
 
 @dataclass

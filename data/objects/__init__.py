@@ -1,8 +1,8 @@
 """Object database: procedural CAD generators, ShapeNet importer, ObjectDatabase.
 
 >>> from data.objects import ObjectDatabase
->>> from data.paths import default_object_db
->>> db = ObjectDatabase.ensure(default_object_db(0))   # builds on first use (~40 s on 2 cores)
+>>> from data.paths import object_db_root
+>>> db = ObjectDatabase.ensure(object_db_root(seed=0))   # builds on first use (~40 s on 2 cores)
 >>> mug = db.models("mug", "train")[0]; mug.visual_mesh(), mug.collision_meshes(), mug.handle_mesh()
 """
 

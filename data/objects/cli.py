@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from data.objects.database import THESIS_COUNTS, ObjectDatabase, scale_counts
-from data.paths import default_object_db
+from data.paths import object_db_root
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,11 +36,11 @@ def run(args: argparse.Namespace) -> int:
     if args.shapenet is not None:
         from data.objects.shapenet import import_shapenet
 
-        out = args.out or default_object_db(args.seed).with_name(f"shapenet-seed{args.seed}")
+        out = args.out or object_db_root(seed=args.seed, shapenet=True)
         db = import_shapenet(args.shapenet, out, seed=args.seed, progress=progress, workers=args.workers,
                              skip_failures=True)
     else:
-        out = args.out or default_object_db(args.seed, args.counts_scale)
+        out = args.out or object_db_root(seed=args.seed, counts_scale=args.counts_scale)
         counts = THESIS_COUNTS if args.counts_scale == 1.0 else scale_counts(THESIS_COUNTS, args.counts_scale)
         db = ObjectDatabase.ensure(out, seed=args.seed, counts=counts, progress=progress, workers=args.workers)
     if args.summary:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
-import json
 import math
 import os
 import shutil
@@ -28,6 +27,7 @@ import numpy as np
 
 from data.atomic import write_json_atomic
 from data.conventions import TABLETOP_CATEGORIES, category_id
+from data.jsonio import read_json
 from data.objects.model import ObjectModel
 
 THESIS_COUNTS: dict[str, tuple[int, int]] = {"bottle": (28, 22), "bowl": (121, 41), "can": (76, 32), "mug": (126, 84)}
@@ -116,8 +116,8 @@ def _provenance(seed: int, item: dict[str, Any]) -> dict[str, Any]:
 
 def _is_finished(folder: Path, seed: int, item: dict[str, Any]) -> bool:
     try:
-        meta = json.loads((folder / "meta.json").read_text())
-    except (OSError, json.JSONDecodeError):
+        meta = read_json(folder / "meta.json", "object model metadata")
+    except (OSError, ValueError):
         return False
     return meta.get("provenance") == _provenance(seed, item) and meta.get("split") == item["split"]
 
@@ -182,10 +182,7 @@ class ObjectDatabase:
         if not index_file.is_file():
             raise FileNotFoundError(
                 f"object database index {index_file} does not exist (build one with `python -m data objects --out {root}`)")
-        try:
-            index = json.loads(index_file.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"object database index {index_file} is corrupt: {e}") from None
+        index = read_json(index_file, "object database index")
         if not isinstance(index, dict):
             raise ValueError(f"object database index {index_file} is corrupt: expected a JSON object")
         for key in ("version", "id", "models", "counts"):

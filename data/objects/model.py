@@ -15,7 +15,6 @@ axis-aligned box, metres; a mug's handle points along +x.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ import trimesh
 
 from data.atomic import write_atomic
 from data.conventions import TABLETOP_CATEGORIES, category_id
+from data.jsonio import read_json
 
 META_VERSION = 1
 SURFACE_SAMPLES = 4096
@@ -194,12 +194,7 @@ class ObjectModel:
         """Read a model from ``folder/meta.json``; errors name the file and the field."""
         folder = Path(folder).resolve()
         meta_file = folder / "meta.json"
-        try:
-            meta = json.loads(meta_file.read_text())
-        except FileNotFoundError:
-            raise FileNotFoundError(f"object model metadata {meta_file} is missing") from None
-        except json.JSONDecodeError as e:
-            raise ValueError(f"object model metadata {meta_file} is not valid JSON: {e}") from None
+        meta = read_json(meta_file, "object model metadata")
         try:
             category = str(meta["category"])
             if category not in TABLETOP_CATEGORIES:

@@ -427,10 +427,10 @@ def _import_unlocked(found: dict[str, list[tuple[str, Path]]], out_root: Path, *
 
 
 def _finished(folder: Path, provenance: dict[str, Any], split: str) -> bool:
-    import json
+    from data.jsonio import read_json
 
     try:
-        meta = json.loads((folder / "meta.json").read_text())
+        meta = read_json(folder / "meta.json", "object model metadata")
     except (OSError, ValueError):
         return False
     return meta.get("provenance") == provenance and meta.get("split") == split

@@ -29,7 +29,6 @@ precision. NOCS pickles are read only on explicit request (``trust_pickle=True``
 
 from __future__ import annotations
 
-import json
 import os
 import pickle
 from collections.abc import Iterable, Mapping, Sequence
@@ -41,6 +40,7 @@ import numpy as np
 
 from data.atomic import write_json_atomic
 from data.conventions import MUG_CLASS_ID
+from data.jsonio import read_json
 from posenet.metrics.checks import check_scales, check_shape, check_similarity
 
 REQUIRED_KEYS: tuple[str, ...] = (
@@ -207,12 +207,7 @@ def write_frame_json(path: str | os.PathLike[str], frame: FrameResult) -> Path:
 def read_results_json(path: str | os.PathLike[str]) -> list[FrameResult]:
     """Frames of a JSON file holding one NOCS-keyed object, a list of them, or ``{"frames": [...]}``."""
     path = Path(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            obj = json.load(f)
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON: {err}") from None
-    return _frames_from_object(obj, str(path))
+    return _frames_from_object(read_json(path, "pose results"), str(path))
 
 
 def read_nocs_pickle(path: str | os.PathLike[str], *, trust_pickle: bool = False) -> list[FrameResult]:

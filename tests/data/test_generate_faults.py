@@ -20,9 +20,9 @@ def test_a_missing_objects_root_is_refused_unless_asked_to_build(tmp_path, monke
     gen.open_object_db(cfg, progress=False, build=True)
     assert built == [tmp_path / "typo"]
     # The default location (objects.root unset, as in configs/data/*.yaml) is still built on first use.
-    monkeypatch.setattr(gen, "default_object_db", lambda seed, scale=1.0: tmp_path / "default")
+    monkeypatch.setenv("TABLETOP_TWIN_CACHE", str(tmp_path / "cache"))
     gen.open_object_db(DatasetConfig(), progress=False)
-    assert built[-1] == tmp_path / "default"
+    assert built[-1] == tmp_path / "cache" / "objects" / "procedural-seed0"
 
 
 @pytest.mark.parametrize("raw, words", [

@@ -133,3 +133,16 @@ def test_empty_depth_and_millimetre_depth_say_why():
         prepare_inputs(rgb, np.zeros_like(depth), K, cfg, np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"median depth 900\): is the depth in millimetres\? It must be in metres"):
         prepare_inputs(rgb, depth * 1000, K, cfg, np.random.default_rng(0))
+
+
+def test_input_config_round_trips_through_its_plain_form():
+    cfg = InputConfig(image_size=(320, 240), n_points=2048, min_depth=0.1, max_depth=2.0,
+                      foreground_fraction=0.7, plane_margin=0.02)
+    d = cfg.to_dict()
+    assert d["image_size"] == [320, 240] and all(type(v) in (int, float, list) for v in d.values())
+    assert InputConfig.from_dict(d) == cfg
+    # a bundle written before a field existed gets the field's default
+    old = {k: v for k, v in d.items() if k not in ("foreground_fraction", "plane_margin")}
+    assert InputConfig.from_dict(old) == InputConfig(image_size=(320, 240), n_points=2048, min_depth=0.1, max_depth=2.0)
+    with pytest.raises(ValueError, match=r"unknown keys \['n_pts'\]"):
+        InputConfig.from_dict({**d, "n_pts": 5})

@@ -14,17 +14,10 @@ from data.conventions import NOCS_CORNER_SIGNS, box_corners
 from posenet.losses import PoseLoss, inverse_frequency_weights
 from posenet.metrics import compute_pose_map_modes
 from posenet.metrics.pose_map import PoseMAP
-from posenet.module import (
-    BOX_EDGES,
-    GT_COLOUR,
-    PRED_COLOUR,
-    PoseModule,
-    draw_box_overlay,
-    frame_results,
-    label_pixel_counts,
-)
+from posenet.module import PoseModule, frame_results, label_pixel_counts
 from posenet.network import FFB6DConfig
 from posenet.network.synthetic import synthetic_box_batch
+from posenet.overlay import BOX_EDGES, GT_COLOUR, PRED_COLOUR, draw_box_overlay
 from posenet.voting import VotingConfig, vote_poses
 
 TINY = FFB6DConfig.tiny(image_width=64, image_height=48, n_points=1024)

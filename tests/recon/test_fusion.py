@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from data.conventions import look_at_opencv, make_sRT, rot_x, rot_z, split_sRT
+from data.rotations import project_to_rotation
 from posenet.detection import Detection
-from recon.fusion import FusionConfig, average_rotation, fuse_detections, project_to_rotation, weighted_median
+from recon.fusion import FusionConfig, average_rotation, fuse_detections, weighted_median
 from recon.oracle import PoseNoise, perturb_pose
 
 # (class id, centre, yaw, extents) of three objects standing on the table (world frame).
@@ -92,7 +93,7 @@ def test_min_views_drops_single_sightings():
     assert len(fuse_detections(vs, FusionConfig(min_views=2))) == 3
 
 
-def test_rotation_helpers():
+def test_average_rotation_and_weighted_median():
     rng = np.random.default_rng(0)
     R = project_to_rotation(rng.normal(size=(3, 3)))
     np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)

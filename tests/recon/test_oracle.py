@@ -7,7 +7,8 @@ import pytest
 
 from data.conventions import make_sRT, split_sRT
 from data.nocs_format import read_frame
-from recon.oracle import OracleConfig, PoseNoise, instance_rng, oracle_detections, perturb_pose, so3_exp
+from data.rotations import so3_exp
+from recon.oracle import OracleConfig, PoseNoise, instance_rng, oracle_detections, perturb_pose
 
 
 def test_exact_oracle_reproduces_the_labels_and_points_lie_on_the_objects(recon_scene_dir, small_db, small_scene):
