@@ -37,6 +37,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from data.atomic import write_text_atomic
+from data.jsonio import read_json
+from data.rotations import project_to_rotation
 from grasp.antipodal import AntipodalSampler, GraspCandidate
 from grasp.config import ExecutionConfig, SuccessConfig
 from grasp.gripper import PANDA_GRIPPER, GripperGeometry
@@ -133,12 +135,10 @@ class JointTrajectory:
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> JointTrajectory:
-        path = Path(path)
+        raw = read_json(path, "joint trajectory")
         try:
-            return cls.from_dict(json.loads(path.read_text()))
-        except FileNotFoundError:
-            raise FileNotFoundError(f"joint trajectory not found: {path}") from None
-        except (json.JSONDecodeError, ValueError, TypeError) as e:
+            return cls.from_dict(raw)
+        except (KeyError, ValueError, TypeError) as e:
             raise ValueError(f"{path}: not a joint trajectory ({e})") from None
 
 
@@ -277,8 +277,7 @@ class TargetGeometry:
         T_obj = self.T_world_object if T_world_object is None else np.asarray(T_world_object, dtype=np.float64)
         T_tcp_obj = np.linalg.inv(T_world_tcp) @ T_obj
         # a rigid transform again (numerical noise would fail the planner's rotation check)
-        u, _, vt = np.linalg.svd(T_tcp_obj[:3, :3])
-        T_tcp_obj[:3, :3] = u @ vt
+        T_tcp_obj[:3, :3] = project_to_rotation(T_tcp_obj[:3, :3])
         if self.mesh_path is not None:
             planner.attach_mesh(self.mesh_path, T_tcp_obj, qpos)
         else:

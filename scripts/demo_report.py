@@ -38,7 +38,7 @@ def depth_colour(depth: np.ndarray) -> np.ndarray:
 def frame_picture(bundle: Path, dataset: Path, dest: Path) -> Path | None:
     """Predicted vs GT boxes on the first test frame, next to its noisy depth."""
     from data.datasets import FrameDataset
-    from posenet.module import draw_box_overlay
+    from posenet.overlay import draw_box_overlay
     from posenet.predictor import Predictor
 
     frames = FrameDataset(dataset / "test")
