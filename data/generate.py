@@ -20,6 +20,7 @@ import json
 import logging
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +34,7 @@ from data.nocs_format import is_frame_complete, write_frame
 from data.paths import object_db_root
 from data.scene_spec import SceneSpec
 from data.scenes import SceneSampler, set_code
+from data.typed_config import add_config_arguments, dump_yaml
 from data.viewpoints import camera_poses
 
 log = logging.getLogger(__name__)
@@ -194,8 +196,8 @@ def render_scene_views(cfg: DatasetConfig, db, spec: SceneSpec, folder: Path, vi
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", required=True, help="configs/data/<name>.yaml")
-    parser.add_argument("--out", required=True, help="output folder (resumed if it exists)")
+    add_config_arguments(parser, what="dataset config")
+    parser.add_argument("--out", help="output folder (resumed if it exists; required)")
     parser.add_argument("--shard", default="0/1", help="i/n: generate every n-th scene starting at i")
     parser.add_argument("--sets", default=None, help="comma-separated scene sets to generate (default: all)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -226,18 +228,23 @@ def run_parallel(args: argparse.Namespace, cfg: DatasetConfig) -> GenerationSumm
         return sum(1 for _ in out.rglob("*_meta.json"))
 
     before = done()
-    procs = []
-    for w in range(args.workers):
-        # worker w of shard i/n renders scenes k with k % (n * workers) == i + n * w
-        shard = f"{i_shard + n_shard * w}/{n_shard * args.workers}"
-        cmd = [sys.executable, "-m", "data", "generate", "--config", args.config, "--out", str(out),
-               "--shard", shard, "--no-progress"] + (["--sets", args.sets] if args.sets else [])
-        procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
-    with tqdm(total=expected, initial=before, desc="frames", disable=args.no_progress, unit="frame") as bar:
-        while any(p.poll() is None for p in procs):
-            time.sleep(1.0)
+    # The workers read the very config this process resolved (files and command-line
+    # overrides), from a temporary file outside the dataset.
+    with tempfile.TemporaryDirectory(prefix="generate-config-") as tmp:
+        resolved = Path(tmp) / "dataset_config.yaml"
+        resolved.write_text(dump_yaml(cfg))
+        procs = []
+        for w in range(args.workers):
+            # worker w of shard i/n renders scenes k with k % (n * workers) == i + n * w
+            shard = f"{i_shard + n_shard * w}/{n_shard * args.workers}"
+            cmd = [sys.executable, "-m", "data", "generate", "--config", str(resolved), "--out", str(out),
+                   "--shard", shard, "--no-progress"] + (["--sets", args.sets] if args.sets else [])
+            procs.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL))
+        with tqdm(total=expected, initial=before, desc="frames", disable=args.no_progress, unit="frame") as bar:
+            while any(p.poll() is None for p in procs):
+                time.sleep(1.0)
+                bar.update(done() - bar.n)
             bar.update(done() - bar.n)
-        bar.update(done() - bar.n)
     failed = [p.args[-1] for p in procs if p.returncode != 0]
     if failed:
         raise RuntimeError(f"generation workers failed: {failed}; rerun the same command to resume")
@@ -247,9 +254,12 @@ def run_parallel(args: argparse.Namespace, cfg: DatasetConfig) -> GenerationSumm
     return summary
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, cfg: DatasetConfig) -> int:
+    """``python -m data generate`` with its parsed arguments and its config (``--config``
+    files and overrides, :mod:`data.typed_config`)."""
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    cfg = DatasetConfig.from_yaml(args.config)
+    if not args.out:
+        raise ValueError("--out is required (the dataset folder)")
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if args.workers > 1 and not args.scenes_only:

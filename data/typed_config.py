@@ -149,13 +149,13 @@ def config_fields(cls: type) -> list[str]:
     return [f.name for f in dataclasses.fields(cls)]
 
 
-def _own_options(parser: argparse.ArgumentParser) -> set[str]:
+def own_options(parser: argparse.ArgumentParser) -> set[str]:
     """Every option string of ``parser`` and of its subcommands' parsers."""
     out = set(parser._option_string_actions)
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for sub in action.choices.values():
-                out |= _own_options(sub)
+                out |= own_options(sub)
     return out
 
 
@@ -182,7 +182,7 @@ def parse_config(parser: argparse.ArgumentParser, cls: type[T], argv: list[str] 
     key. ``args.config`` becomes the list of files read."""
     try:
         rest, over = split_overrides(list(sys.argv[1:] if argv is None else argv), config_fields(cls),
-                                     _own_options(parser))
+                                     own_options(parser))
     except ValueError as e:
         parser.exit(2, f"{parser.prog}: error: {e}\n")
     args = parser.parse_args(rest)

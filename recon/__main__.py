@@ -29,14 +29,20 @@ DEFAULT_CONFIG = Path(__file__).resolve().parent.parent / "configs" / "recon" / 
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The options of the command line. Besides these, ``--config`` files and an override of
+    any :class:`~recon.reconstruct.ReconConfig` field by its key (``--cover.enabled false``,
+    ``--refinement.clearance_m 0.004``) shape the config (:mod:`data.typed_config`); the
+    shortcut flags below are overrides too, applied before the dotted ones."""
+    from data.typed_config import add_config_arguments
+
     p = argparse.ArgumentParser(prog="python -m recon", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--frames", required=True, help="a scene folder, or a folder of scene folders")
-    p.add_argument("--out", required=True, help="output folder")
-    src = p.add_mutually_exclusive_group(required=True)
+    p.add_argument("--frames", help="a scene folder, or a folder of scene folders (required)")
+    p.add_argument("--out", help="output folder (required)")
+    src = p.add_mutually_exclusive_group()
     src.add_argument("--checkpoint", help="pose network checkpoint for posenet.predictor.Predictor")
     src.add_argument("--oracle", action="store_true", help="ground-truth detections from the frame sidecars")
-    p.add_argument("--config", default=None, help=f"recon YAML config (default: {DEFAULT_CONFIG.name} if present)")
+    add_config_arguments(p, default=DEFAULT_CONFIG.relative_to(DEFAULT_CONFIG.parents[2]), what="recon config")
     p.add_argument("--db", default=None, help="object database folder (default: the one the dataset was made with)")
     p.add_argument("--views", default=None, help="top-down | all | comma-separated view ids")
     p.add_argument("--pose-noise", default=None, help="oracle pose noise rot_deg,trans_m,scale_frac (0: none)")
@@ -65,14 +71,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def config_from_args(args: argparse.Namespace):
-    """The :class:`~recon.reconstruct.ReconConfig` of a command line."""
+def shortcut_overrides(args: argparse.Namespace) -> dict:
+    """The shortcut flags of a command line as a nested mapping of config overrides."""
     from recon.oracle import PoseNoise
-    from recon.reconstruct import ReconConfig
 
-    path = args.config or (DEFAULT_CONFIG if DEFAULT_CONFIG.is_file() else None)
-    cfg = ReconConfig.from_yaml(path) if path else ReconConfig()
-    over: dict = {"detector": "oracle" if args.oracle else "predictor"}
+    over: dict = {}
+    if args.oracle:
+        over["detector"] = "oracle"
+    elif args.checkpoint:
+        over["detector"] = "predictor"
     if args.views is not None:
         over["views"] = args.views if args.views in ("top-down", "all") else [int(v) for v in args.views.split(",")]
     if args.depth:
@@ -84,22 +91,41 @@ def config_from_args(args: argparse.Namespace):
     if args.no_refine:
         over["refine"] = False
     if args.no_recover:
-        over["recovery"] = dataclasses.replace(cfg.recovery, enabled=False, dedupe=False)
+        over["recovery"] = {"enabled": False, "dedupe": False}
     if args.no_fit:
-        over["fit"] = dataclasses.replace(cfg.fit, enabled=False)
+        over["fit"] = {"enabled": False}
     if args.no_cover:
-        over["cover"] = dataclasses.replace(cfg.cover, enabled=False)
+        over["cover"] = {"enabled": False}
     if args.method:
         over["method"] = args.method
     if args.distance:
-        over["matching"] = dataclasses.replace(cfg.matching, distance=args.distance)
-    oracle = cfg.oracle
+        over["matching"] = {"distance": args.distance}
+    oracle: dict = {}
     if args.pose_noise is not None:
-        oracle = dataclasses.replace(oracle, noise=PoseNoise.parse(args.pose_noise))
+        noise = PoseNoise.parse(args.pose_noise)
+        oracle["noise"] = None if noise is None else dataclasses.asdict(noise)
     if args.seed is not None:
-        oracle = dataclasses.replace(oracle, seed=args.seed)
-    over["oracle"] = oracle
-    return dataclasses.replace(cfg, **over)
+        oracle["seed"] = args.seed
+    if oracle:
+        over["oracle"] = oracle
+    return over
+
+
+def parse_command_line(argv: list[str] | None = None):
+    """(namespace, :class:`~recon.reconstruct.ReconConfig`) of a command line; ``--print_config``
+    prints the config and exits, a bad key or value exits 2 naming it."""
+    from data.typed_config import parse_config
+    from recon.reconstruct import ReconConfig
+
+    parser = build_parser()
+    args, cfg = parse_config(parser, ReconConfig, argv, default=DEFAULT_CONFIG, what="recon config",
+                             extra=shortcut_overrides)
+    missing = [flag for flag, value in (("--frames", args.frames), ("--out", args.out)) if not value]
+    if not (args.checkpoint or args.oracle):
+        missing.append("one of --checkpoint, --oracle")
+    if missing:
+        parser.error(f"the following arguments are required: {', '.join(missing)}")
+    return args, cfg
 
 
 def find_database(frames: Path, explicit: str | None):
@@ -142,7 +168,7 @@ def summarise(records: list[dict]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args, cfg = parse_command_line(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
     from data.atomic import write_json_atomic
@@ -150,7 +176,6 @@ def main(argv: list[str] | None = None) -> int:
     from recon.reconstruct import load_ground_truth, reconstruct_scene, scene_folders
 
     try:
-        cfg = config_from_args(args)
         frames_root = Path(args.frames)
         folders = scene_folders(frames_root)
         db = find_database(frames_root, args.db)

@@ -32,7 +32,10 @@ def test_a_missing_objects_root_is_refused_unless_asked_to_build(tmp_path, monke
 def test_the_cli_reports_errors_without_a_traceback(tmp_path, capsys, raw, words):
     cfg_path = tmp_path / "cfg.yaml"
     cfg_path.write_text(yaml.safe_dump(raw))
-    rc = main(["generate", "--config", str(cfg_path), "--out", str(tmp_path / "out"), "--no-progress"])
+    try:
+        rc = main(["generate", "--config", str(cfg_path), "--out", str(tmp_path / "out"), "--no-progress"])
+    except SystemExit as e:  # a bad config value stops argument parsing, as argparse does
+        rc = e.code
     assert rc == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and words in err
+    assert err.startswith("python -m data generate: error: ") and words in err and "Traceback" not in err

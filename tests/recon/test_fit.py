@@ -132,7 +132,7 @@ def test_bad_config_names_the_field(field, value):
 
 
 def test_command_line_flag(tmp_path):
-    from recon.__main__ import build_parser, config_from_args
+    from recon.__main__ import parse_command_line
 
-    args = build_parser().parse_args(["--frames", str(tmp_path), "--out", str(tmp_path), "--oracle", "--no-fit"])
-    assert config_from_args(args).fit.enabled is False
+    _, cfg = parse_command_line(["--frames", str(tmp_path), "--out", str(tmp_path), "--oracle", "--no-fit"])
+    assert cfg.fit.enabled is False
