@@ -89,8 +89,17 @@ def test_min_views_drops_single_sightings():
     extra = Detection(class_id=4, score=0.5, sRT=make_sRT(np.eye(3), [0.5, 0.5, 0.5], 0.1),
                       scales=np.ones(3) / math.sqrt(3), points=np.zeros((5, 3)))
     vs[0][0].append(extra)
-    assert len(fuse_detections(vs)) == 4
+    assert len(fuse_detections(vs)) == 4  # 0.25 of the 4 views: one sighting is enough
     assert len(fuse_detections(vs, FusionConfig(min_views=2))) == 3
+    assert len(fuse_detections(vs, FusionConfig(min_view_fraction=0.5))) == 3  # 2 of 4 views
+
+
+def test_required_views_scale_with_the_views_given():
+    cfg = FusionConfig()
+    assert [cfg.required_views(n) for n in (1, 2, 4, 8, 11)] == [1, 1, 1, 2, 3]
+    assert FusionConfig(min_views=5).required_views(2) == 2  # never more than the views there are
+    with pytest.raises(ValueError, match="min_view_fraction"):
+        FusionConfig(min_view_fraction=1.5)
 
 
 def test_average_rotation_and_weighted_median():
