@@ -72,10 +72,11 @@ SECTIONS: tuple[Section, ...] = (
              "--json", "benchmarks/results/failures_tiny.json"), long=True),
     Section("recon", "benchmarks.bench_recon", ("--study",), long=True),
     # The shipped network's twins with recon's defaults (top-down and all views fused), as the
-    # thesis builds them, and the plane baseline on ground-truth segmentation: the same 30 scenes.
+    # thesis builds them, and the plane baseline on the network's and on ground-truth
+    # segmentation: the same 30 scenes.
     Section("twin_grasp_30", "benchmarks.bench_twin_grasp",
             ("--scenes", "30", "--variants",
-             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine,planes",
+             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine,planes-ffb6d,planes",
              "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_30.md"), long=True),
     Section("twin_grasp", "benchmarks.bench_twin_grasp",
             ("--scenes", "10", "--variants", "ffb6d+refine,ffb6d+refine+recover,ffb6d+refine+recover+cover",
@@ -90,6 +91,9 @@ SECTIONS: tuple[Section, ...] = (
             ("--success", "antipodal", "--cost", "contact_patch", "--noisy"), long=True),
     Section("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
             ("--success", "antipodal", "--cost", "between_fingers", "--limit", "20"), long=True),
+    # Contact-GraspNet with the pretrained weights (thesis Table 2.2), clean and SimKinect depth.
+    Section("grasp_cgn", "benchmarks.bench_cgn", ("--only", "clean"), long=True),
+    Section("grasp_cgn_noisy", "benchmarks.bench_cgn", ("--only", "noisy"), long=True),
     Section("grasp", "benchmarks.bench_grasp"),
     Section("planner", "benchmarks.bench_planner"),
 )

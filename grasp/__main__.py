@@ -4,7 +4,7 @@ Subcommands:
   assets     prepare the cleaned Panda URDF, convex collision meshes and SRDF under the
              cache folder (idempotent; ``scripts/setup.sh`` runs it)
   benchmark  grasp every object of every scene once with a method (oracle, recon,
-             antipodal); resumable, writes attempts.jsonl, summary.md and summary.json
+             antipodal, cgn); resumable, writes attempts.jsonl, summary.md and summary.json
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from grasp.config import METHODS
+from grasp.config import METHODS, NOISY_METHODS
 
 
 def _add_assets(parser: argparse.ArgumentParser) -> None:
@@ -51,7 +51,8 @@ def _add_benchmark(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", type=int, default=None, help="only the first N scenes")
     parser.add_argument("--out", required=True, help="output folder (attempts.jsonl, summary.md, summary.json)")
     parser.add_argument("--cost", choices=COST_VARIANTS, default=None, help="override antipodal.cost")
-    parser.add_argument("--noisy", action="store_true", help="SimKinect depth for the antipodal baseline")
+    parser.add_argument("--noisy", action="store_true",
+                        help=f"SimKinect depth for the methods that observe the scene ({', '.join(NOISY_METHODS)})")
     parser.add_argument("--save-trajectories", action="store_true",
                         help="also write each attempt's joint commands to <out>/trajectories/")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -61,8 +62,8 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     from grasp.benchmark import run_benchmark
     from grasp.config import load_config
 
-    if args.noisy and args.method != "antipodal":
-        raise SystemExit("--noisy applies to the antipodal baseline only")
+    if args.noisy and args.method not in NOISY_METHODS:
+        raise SystemExit(f"--noisy applies to the methods that observe the scene only ({', '.join(NOISY_METHODS)})")
     cfg = load_config(args.config).with_overrides(cost=args.cost, noisy=True if args.noisy else None)
     summary = run_benchmark(args.scenes, args.method, cfg, args.out, twins=args.twins,
                             progress=not args.no_progress, limit=args.limit, objects=args.objects,

@@ -37,6 +37,7 @@ from data.atomic import write_json_atomic, write_text_atomic
 from data.scene_spec import SceneSpec
 from grasp.config import (  # config_from_dict: tests/grasp/test_benchmark.py imports it from here
     METHODS,
+    NOISY_METHODS,
     GraspConfig,
     config_from_dict,  # noqa: F401
     load_config,
@@ -132,10 +133,14 @@ def run_attempt(spec: SceneSpec, target_id: int, method: str, config: GraspConfi
             from grasp.transfer import run_recon
 
             result = run_recon(spec, twin, db, target_id, config, twin_db, assets)
-        else:
+        elif method == "antipodal":
             from grasp.baselines.antipodal_explore import run_antipodal
 
             result = run_antipodal(spec, db, target_id, config, assets)
+        else:
+            from grasp.baselines.cgn.method import run_cgn
+
+            result = run_cgn(spec, db, target_id, config, assets)
         outcome, commands = result.outcome, result.commands
     except Exception as e:  # a crash of one attempt must not end the benchmark
         obj = next((o for o in spec.objects if o.instance_id == target_id), None)
@@ -274,9 +279,9 @@ def run_benchmark(scene_paths: str | os.PathLike[str] | Sequence[str | os.PathLi
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     attempts_file = out / "attempts.jsonl"
-    digest = cfg.digest()
+    digest = cfg.digest(method)
     variant: dict[str, Any] = {"method": method, "cost": cfg.antipodal.cost}
-    if method == "antipodal":
+    if method in NOISY_METHODS:
         variant["noisy_depth"] = cfg.explore.noisy_depth
     existing = read_attempts(attempts_file, repair=True)
     for row in existing:

@@ -127,3 +127,19 @@ explore:                          # grasp.baselines.antipodal_explore.ExploreCon
   survey_eye: [0.0, 0.0, 0.75]
   max_depth: 2.0
   thin_voxel: 0.002               # one point per 2 mm cube of each capture before fusion
+
+cgn:                              # grasp.config.CGNConfig: Contact-GraspNet, pretrained (thesis 2.5)
+  thin_voxel: 0.001               # the shoulder view, one point per 1 mm cube (depth noise: explore.noisy_depth)
+  local_region: true              # the cube around the target's segmented points, not the whole view
+  region_scale: 2.0               # cube side: 2 x the target's largest extent ...
+  region_min_m: 0.3               # ... clipped to [0.3, 0.6] m (NVlabs' local regions)
+  region_max_m: 0.6
+  outlier_l1_m: 0.4               # target points this far (L1) from their median are ignored for the cube
+  num_points: 20000               # the region cut (or padded) to this many points at random
+  input_frame: world              # world (z up, minus the mean: how the checkpoint was trained) or camera
+  pyg_self_loops: true            # the training code's extra grouping edge (grasp.baselines.cgn.network)
+  seed: 0
+  max_width_m: 0.08               # widths clamped to the Panda's opening
+  gripper_depth_m: 0.1034         # CGN's grasp frame to its contacts = the TCP offset
+  min_confidence: 0.2
+  try_flipped: true               # each grasp also with the fingers swapped

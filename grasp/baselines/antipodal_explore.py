@@ -226,9 +226,13 @@ def explore(world: GraspWorld, planner: GraspPlanner, executor: Executor, target
 
 
 def observed_planning_scene(fuser: ObservationFuser, target_id: int, config: GraspConfig,
-                            table) -> PlanningScene | None:
-    """Stage 2: the fused cloud as a planning scene (None if the target was never seen)."""
+                            table, thin: float | None = None) -> PlanningScene | None:
+    """Stage 2: the fused cloud as a planning scene (None if the target was never seen);
+    ``thin`` (m): first keep one point per cube of this side (captures finer than that)."""
     p, lab, eyes = fuser.points()
+    if thin is not None:
+        keep = first_per_cell(p, thin)
+        p, lab, eyes = p[keep], lab[keep], eyes[keep]
     if not np.any(lab == target_id):
         return None
     pts, nrm, labels = preprocess_cloud(p, config.antipodal, labels=lab, viewpoints=eyes)
