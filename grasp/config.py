@@ -70,7 +70,8 @@ jitter light objects in the grasp: a mug and a bottle held 0.2 m up kept rotatin
 
 def _default_robot() -> RobotConfig:
     return RobotConfig(base_xyz=BASE_XYZ, rest_qpos=HOME_QPOS, gripper_force_limit=GRIP_FORCE,
-                       shoulder_target=(-BASE_XYZ[0], -BASE_XYZ[1], 0.0))  # base frame: the table centre
+                       shoulder_target=(0.0 - BASE_XYZ[0], 0.0 - BASE_XYZ[1], 0.0))  # base frame: the table centre
+    # (0.0 - y, not -y: a -0.0 would print, and hash into the config digest, unlike the 0.0 of a YAML file)
 
 
 @dataclass(frozen=True)

@@ -49,17 +49,18 @@ def leaf(obj, dotted: str):
 @pytest.mark.parametrize("path", sorted((ROOT / "configs/grasp").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_config_file_loads(path):
     """Each file, read by the benchmark's loader, gives a GraspConfig that holds every value the
-    file sets (and the defaults elsewhere); a file other than default.yaml changes every value
-    it names (a line repeating a default would be dead), so it loads to another config."""
+    file sets (and the defaults elsewhere); every value a file names differs from the default
+    (the files hold only what differs: a line repeating a default would be dead), so a file
+    other than default.yaml (which holds nothing) loads to another config."""
     raw = yaml.safe_load(path.read_text()) or {}
     cfg = load_config(path)
     assert isinstance(cfg, GraspConfig)
     default = GraspConfig()
-    assert assert_carries(cfg, raw, default, path.name) == len(set_leaves(raw)) > 0
+    assert assert_carries(cfg, raw, default, path.name) == len(set_leaves(raw))
+    for key, value in set_leaves(raw).items():
+        assert value != leaf(default, key), f"{path.name}: {key} = {value!r} is the default"
     if path.name != "default.yaml":
-        for key, value in set_leaves(raw).items():
-            assert value != leaf(default, key), f"{path.name}: {key} = {value!r} is the default"
-        assert cfg != default and cfg.digest() != default.digest()
+        assert set_leaves(raw) and cfg != default and cfg.digest() != default.digest()
     # The same values through the dict reader (the benchmark's other entry point).
     assert config_from_dict(raw, path.name) == cfg
 
@@ -76,6 +77,15 @@ def test_bad_config_keys_and_values_are_named(tmp_path):
         config_from_dict({"execution": {"hold_s": 0.01}})
     with pytest.raises(FileNotFoundError, match="nothere"):
         load_config(tmp_path / "nothere.yaml")
+
+
+def test_the_default_file_is_the_default_config_digest_included():
+    """configs/grasp/default.yaml holds only what differs from the defaults; loading it gives the
+    defaults bit for bit, so their digests (which key the cached attempts) agree."""
+    from grasp.config import load_config
+
+    cfg = load_config(Path(__file__).resolve().parents[2] / "configs" / "grasp" / "default.yaml")
+    assert cfg == GraspConfig() and cfg.digest() == GraspConfig().digest() == "5637b7ef75d5"
 
 
 def test_overrides_and_digest():

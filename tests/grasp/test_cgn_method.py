@@ -105,7 +105,7 @@ def test_candidates_are_the_target_grasps_by_confidence_each_then_flipped():
     assert candidates_for(pred, 3, CGNConfig()) == []
 
 
-def test_the_command_line_takes_cgn_with_noisy_depth(tmp_path):
+def test_the_command_line_takes_cgn_with_noisy_depth(tmp_path, capsys):
     from grasp.__main__ import main
 
     empty = tmp_path / "none"
@@ -113,5 +113,6 @@ def test_the_command_line_takes_cgn_with_noisy_depth(tmp_path):
     with pytest.raises(FileNotFoundError, match="no scene specs"):  # past the argument checks
         main(["benchmark", "--config", str(ROOT / "configs/grasp/default.yaml"), "--method", "cgn", "--noisy",
               "--scenes", str(empty), "--out", str(tmp_path / "o"), "--no-progress"])
-    with pytest.raises(SystemExit, match="observe the scene"):
+    with pytest.raises(SystemExit) as exit_:
         main(["benchmark", "--method", "oracle", "--noisy", "--scenes", str(empty), "--out", str(tmp_path / "o")])
+    assert exit_.value.code == 2 and "observe the scene" in capsys.readouterr().err

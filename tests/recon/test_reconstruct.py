@@ -189,10 +189,12 @@ def test_plane_baseline_through_the_pipeline(recon_scene_dir, small_db):
 @pytest.mark.parametrize("path", CONFIGS, ids=[p.name for p in CONFIGS])
 def test_every_config_file_builds(path):
     """The built ReconConfig holds every value the file sets (sections become their config
-    dataclasses, lists the declared tuples) and the defaults wherever the file is silent."""
+    dataclasses, lists the declared tuples) and the defaults wherever the file is silent; a
+    file holds only values that differ from the defaults (default.yaml: none)."""
     raw = yaml.safe_load(path.read_text()) or {}
     cfg = ReconConfig.from_yaml(path)
-    assert assert_carries(cfg, raw, ReconConfig(), path.name) == len(set_leaves(raw)) > 0
+    assert assert_carries(cfg, raw, ReconConfig(), path.name) == len(set_leaves(raw))
+    assert (cfg == ReconConfig()) is (path.name == "default.yaml" and not set_leaves(raw))
     assert isinstance(cfg.matching.model_points, int) and isinstance(cfg.table.size, tuple)
     assert isinstance(cfg.oracle, OracleConfig) and (cfg.oracle.noise is None or isinstance(cfg.oracle.noise, PoseNoise))
     # A command-line override replaces the file's value and nothing else.
