@@ -42,7 +42,7 @@ from grasp.config import (  # config_from_dict: tests/grasp/test_benchmark.py im
     config_from_dict,  # noqa: F401
     load_config,
 )
-from grasp.executor import JointTrajectory
+from grasp.joint_commands import JointTrajectory
 from grasp.success import CRASHED, FAILURE_REASONS, GraspOutcome
 
 # ============================================================================ inputs

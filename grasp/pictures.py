@@ -1,7 +1,7 @@
 """Pictures of grasp attempts: a recorded joint trajectory replayed in a rendered world.
 
 :func:`outcome_picture` loads the scene with the renderer, replays the attempt's commands
-(:class:`~grasp.executor.JointTrajectory`, exactly as the benchmark sent them) and takes the
+(:class:`~grasp.joint_commands.JointTrajectory`, exactly as the benchmark sent them) and takes the
 robot's shoulder camera picture (thesis Figure 2.1) before the attempt, at the moment the
 gripper closes, and at the end of the hold. Physics is the same with and without the
 renderer, so the pictures show the run that the benchmark judged.
@@ -16,7 +16,7 @@ import numpy as np
 
 from data.scene_spec import SceneSpec
 from grasp.config import WorldConfig
-from grasp.executor import JointTrajectory, replay
+from grasp.joint_commands import JointTrajectory, replay
 from grasp.world import GraspWorld
 
 PHASES = ("start", "close", "end")

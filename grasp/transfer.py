@@ -4,7 +4,7 @@
   world: the upper bound of planning in a twin.
 * ``recon``: the twin is a reconstructed :class:`~data.scene_spec.SceneSpec`. Plan and
   execute in the twin world; if the grasp succeeds there, replay the very same recorded
-  command sequence (:class:`grasp.executor.JointTrajectory`) in a freshly loaded original
+  command sequence (:class:`grasp.joint_commands.JointTrajectory`) in a freshly loaded original
   world and judge it there (thesis 3.2.2). Both outcomes are recorded.
 
 Grasp candidates come from "brute-force sampling" of the twin's models (thesis 3.2.2,
@@ -12,7 +12,7 @@ Figure 3.3): the scene cloud is every twin object's model surface samples
 (:meth:`ObjectModel.surface_points`, placed by its pose and ``mesh_scale``) plus a grid on
 the table top around them, voxelised to 5 mm with the normals of the meshes; the target's
 points are labelled and seed the antipodal sampler; candidates are planned in cost order
-until one plans (:func:`grasp.executor.plan_grasp`). The planning cloud is built from the
+until one plans (:func:`grasp.grasp_search.plan_grasp`). The planning cloud is built from the
 twin world's state after settling, so the planner sees where the objects actually are.
 
 Target correspondence (recon): the twin object for an original target is the twin object
@@ -33,17 +33,10 @@ import numpy as np
 from data.scene_spec import SceneSpec
 from grasp.antipodal import AntipodalConfig, AntipodalSampler, preprocess_cloud
 from grasp.config import GraspConfig, TwinCloudConfig
-from grasp.executor import (
-    AttemptResult,
-    JointTrajectory,
-    PlanningScene,
-    TargetGeometry,
-    grasp_in_world,
-    hold_and_measure,
-    replay,
-    scaled_collision_obj,
-)
+from grasp.executor import AttemptResult, grasp_in_world, hold_and_measure
+from grasp.joint_commands import JointTrajectory, replay
 from grasp.planner import GraspPlanner
+from grasp.planning_scene import PlanningScene, TargetGeometry, scaled_collision_obj
 from grasp.success import NOT_IN_TWIN, GraspOutcome, measure_approach
 from grasp.world import GraspWorld
 

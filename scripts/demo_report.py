@@ -58,7 +58,7 @@ def grasp_pictures(out: Path, dest_dir: Path, limit: int = 8) -> list[tuple[Path
     (the benchmark's ``--save-trajectories``); existing pictures are reused."""
     from data.scene_spec import SceneSpec
     from grasp.benchmark import DatabaseResolver, find_scenes, read_attempts
-    from grasp.executor import JointTrajectory
+    from grasp.joint_commands import JointTrajectory
     from grasp.pictures import outcome_picture
 
     grasp_dir = out / "grasp"

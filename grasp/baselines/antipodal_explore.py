@@ -17,7 +17,7 @@ Stages:
    the target's observed voxels attached, hold; judged by :mod:`grasp.success`.
 
 Everything the robot is commanded, exploration included, is in the attempt's
-:class:`~grasp.executor.JointTrajectory`.
+:class:`~grasp.joint_commands.JointTrajectory`.
 """
 
 from __future__ import annotations
@@ -33,8 +33,10 @@ import numpy as np
 from data.conventions import look_at_opencv, rot_z
 from grasp.antipodal import AntipodalSampler, preprocess_cloud
 from grasp.config import ExploreConfig, GraspConfig
-from grasp.executor import AttemptResult, Executor, PlanningScene, TargetGeometry, grasp_in_world
+from grasp.executor import AttemptResult, grasp_in_world
+from grasp.joint_commands import Executor
 from grasp.planner import GraspPlanner
+from grasp.planning_scene import PlanningScene, TargetGeometry
 from grasp.success import NO_CANDIDATE, GraspOutcome
 from grasp.world import GraspWorld
 

@@ -95,7 +95,7 @@ def test_baseline_explores_fuses_and_grasps_an_isolated_can(small_db):
     import trimesh
 
     from grasp.baselines.antipodal_explore import explore
-    from grasp.executor import Executor
+    from grasp.joint_commands import Executor
     from grasp.planner import GraspPlanner
     from grasp.world import GraspWorld
 

@@ -14,21 +14,11 @@ from data.conventions import UPRIGHT
 from data.scene_spec import PlacedObject, SceneSpec
 from grasp.antipodal import AntipodalConfig, AntipodalSampler, GraspCandidate
 from grasp.config import HOME_QPOS, ExecutionConfig, SuccessConfig
-from grasp.executor import (
-    Executor,
-    JointTrajectory,
-    PlanningScene,
-    TargetGeometry,
-    foreign_between,
-    holding,
-    interpolate_to_steps,
-    plan_grasp,
-    replay,
-    sample_candidates,
-    sweep_collides,
-)
+from grasp.grasp_search import holding, plan_grasp, sample_candidates
 from grasp.gripper import PANDA_GRIPPER
+from grasp.joint_commands import Executor, JointTrajectory, interpolate_to_steps, replay
 from grasp.planner import STATUS_SUCCESS, GraspPlanner, Trajectory
+from grasp.planning_scene import PlanningScene, TargetGeometry, foreign_between, sweep_collides
 from grasp.success import (
     NEIGHBOUR_KNOCKED_OVER,
     GraspOutcome,

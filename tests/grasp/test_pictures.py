@@ -10,7 +10,7 @@ import pytest
 import grasp.pictures
 from data.conventions import UPRIGHT, backproject, rot_z
 from data.scene_spec import PlacedObject, SceneSpec
-from grasp.executor import replay
+from grasp.joint_commands import replay
 from grasp.pictures import outcome_frames, outcome_picture
 from grasp.robot import RobotCamera
 from grasp.transfer import run_oracle

@@ -12,7 +12,7 @@ import trimesh
 
 from data.conventions import UPRIGHT, rot_z
 from data.scene_spec import PlacedObject, SceneSpec
-from grasp.executor import replay
+from grasp.joint_commands import replay
 from grasp.success import NOT_IN_TWIN
 from grasp.transfer import (
     match_target,

@@ -9,7 +9,7 @@ import pytest
 
 from data.physics import PhysicsConfig
 from grasp.config import HOME_QPOS, WorldConfig
-from grasp.executor import apply_command
+from grasp.joint_commands import apply_command
 from grasp.robot import RobotConfig
 from grasp.world import GraspWorld
 

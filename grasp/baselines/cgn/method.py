@@ -33,7 +33,8 @@ from grasp.antipodal import AntipodalSampler, GraspCandidate
 from grasp.baselines.antipodal_explore import ObservationFuser, observed_planning_scene
 from grasp.baselines.cgn.gripper import tcp_from_cgn
 from grasp.config import CGNConfig, GraspConfig
-from grasp.executor import AttemptResult, Executor, grasp_in_world
+from grasp.executor import AttemptResult, grasp_in_world
+from grasp.joint_commands import Executor
 from grasp.planner import GraspPlanner
 from grasp.success import NO_CANDIDATE, GraspOutcome
 from grasp.world import GraspWorld
