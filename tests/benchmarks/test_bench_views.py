@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.bench_views import matched_errors, up_axis_row
+from benchmarks.bench_views import up_axis_row
 from data.conventions import make_sRT, rot_x
+from posenet.frame_errors import matched_errors
 from posenet.metrics.results_io import FrameResult
 
 
