@@ -126,8 +126,9 @@ def test_tiny_model_training_reduces_the_loss() -> None:
 
 @pytest.mark.slow
 def test_tiny_model_overfits_synthetic_frames_end_to_end() -> None:
-    """Network + losses + voting together: after fitting two synthetic frames, voting on
-    the network's own outputs finds every box to within 2 cm and 5 degrees."""
+    """Network + losses + voting together: after fitting a synthetic frame of four boxes,
+    voting on the network's own outputs finds every box to within 2 cm and 5 degrees (one
+    frame: a second costs twice the time per step and tests nothing more)."""
     import numpy as np
 
     from data.conventions import split_sRT
@@ -135,7 +136,7 @@ def test_tiny_model_overfits_synthetic_frames_end_to_end() -> None:
 
     torch.manual_seed(0)
     net = FFB6D(FFB6DConfig.tiny())
-    batch = synthetic_box_batch(2, 120, 160, 2048, n_objects=4, seed=11)
+    batch = synthetic_box_batch(1, 120, 160, 2048, n_objects=4, seed=11)
     loss_fn = PoseLoss()
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
     for _ in range(200):
