@@ -107,7 +107,8 @@ YAW_OK_DEG = 20.0
 # --------------------------------------------------------------------------- geometry
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
+def unit_vector(v: np.ndarray) -> np.ndarray:
+    """``v`` scaled to length 1 (float64)."""
     v = np.asarray(v, dtype=np.float64)
     return v / np.linalg.norm(v)
 
@@ -119,19 +120,19 @@ def metric_extents(sRT: np.ndarray, scales: np.ndarray) -> np.ndarray:
 
 def up_axis_error_deg(pred_sRT: np.ndarray, gt_sRT: np.ndarray) -> float:
     """Angle (degrees) between the predicted and the true canonical y (up) axis."""
-    a, b = _unit(np.asarray(pred_sRT)[:3, 1]), _unit(np.asarray(gt_sRT)[:3, 1])
+    a, b = unit_vector(np.asarray(pred_sRT)[:3, 1]), unit_vector(np.asarray(gt_sRT)[:3, 1])
     return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
 
 
 def yaw_error_deg(pred_sRT: np.ndarray, gt_sRT: np.ndarray) -> float:
     """Signed angle (degrees, in (-180, 180]) about the true up axis from the true canonical
     x axis (a mug's handle) to the predicted x axis projected off the true up axis."""
-    up = _unit(np.asarray(gt_sRT)[:3, 1])
-    x_gt, x_pred = _unit(np.asarray(gt_sRT)[:3, 0]), np.asarray(pred_sRT, dtype=np.float64)[:3, 0]
+    up = unit_vector(np.asarray(gt_sRT)[:3, 1])
+    x_gt, x_pred = unit_vector(np.asarray(gt_sRT)[:3, 0]), np.asarray(pred_sRT, dtype=np.float64)[:3, 0]
     x_pred = x_pred - (x_pred @ up) * up
     if np.linalg.norm(x_pred) < 1e-12:
         return float("nan")
-    x_pred = _unit(x_pred)
+    x_pred = unit_vector(x_pred)
     return float(np.degrees(np.arctan2(np.cross(x_gt, x_pred) @ up, x_gt @ x_pred)))
 
 
@@ -163,7 +164,7 @@ def camera_elevation_deg(camera_pose: np.ndarray | None) -> float:
     (world z up; 90 = straight down); NaN without a pose."""
     if camera_pose is None:
         return float("nan")
-    forward = _unit(np.asarray(camera_pose, dtype=np.float64)[:3, 2])
+    forward = unit_vector(np.asarray(camera_pose, dtype=np.float64)[:3, 2])
     return float(np.degrees(np.arcsin(np.clip(-forward[2], -1.0, 1.0))))
 
 

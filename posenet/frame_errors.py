@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from posenet.diagnostics import best_match, up_axis_error_deg, width_ratio, yaw_error_deg
+from posenet.diagnostics import best_match, unit_vector, up_axis_error_deg, width_ratio, yaw_error_deg
 from posenet.metrics import iou_3d_batch, pose_errors_batch, symmetric_mask
 
 
@@ -45,7 +45,7 @@ def matched_errors(frames) -> dict[str, np.ndarray]:
             rows["scale"].append(float(err.scale_err[0]))
             rows["iou_exact"].append(best_iou)
             rows["iou_nocs"].append(float(nocs))
-            up_gt, up_pred = _unit(f.gt_RTs[g][:3, 1]), _unit(f.pred_RTs[p][:3, 1])
+            up_gt, up_pred = unit_vector(f.gt_RTs[g][:3, 1]), unit_vector(f.pred_RTs[p][:3, 1])
             rows["elevation"].append(float(np.degrees(np.arcsin(np.clip(-up_gt[2], -1, 1)))))
             rows["up_err"].append(up_axis_error_deg(f.pred_RTs[p], f.gt_RTs[g]))
             rows["up_tilt"].append(
@@ -62,7 +62,3 @@ def _unmatched(rows: dict[str, list[float]]) -> None:
     for k, v in rows.items():
         if k not in ("class_id", "handle_visible"):
             v.append(np.nan)
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    return np.asarray(v, float) / np.linalg.norm(v)
