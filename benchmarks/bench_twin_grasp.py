@@ -97,34 +97,46 @@ def _summary(path: Path) -> tuple[dict, float]:
     data = json.loads(path.read_text())
     refinement = data.get("config", {}).get("refinement", {})
     clearance = refinement.get("clearance_m") if data.get("config", {}).get("refine") else None
-    summary = {**data["summary"], "refine_clearance_mm": None if clearance is None else 1000 * clearance}
+    # twins built before too_close_fraction existed pushed pairs closer than half the clearance
+    too_close = None if clearance is None else clearance * refinement.get("too_close_fraction", 0.5)
+    summary = {**data["summary"], "refine_clearance_mm": None if clearance is None else 1000 * clearance,
+               "refine_too_close_mm": None if too_close is None else 1000 * too_close}
     return summary, sum(float(r.get("seconds", 0.0)) for r in data["scenes"])
 
 
 def twin_geometry(folders: list[Path], twins: Path) -> dict:
     """Medians of :func:`recon.metrics.placement_errors` over every paired object of the
     scenes' twins: centre error (mm), width and height ratios, per category, and the mug
-    handle yaw error (median and share within 20 degrees)."""
+    handle yaw error (median and share within 20 degrees); and counts over all twins: twin
+    and true objects, twin objects astray (:func:`recon.metrics.astray_objects`, 4 cm) and
+    objects within 4 mm of a neighbour (:func:`recon.metrics.crowding`), twin and true."""
     import numpy as np
 
     from data.scene_spec import SceneSpec
     from grasp.benchmark import DatabaseResolver
-    from recon.metrics import placement_errors
+    from recon.metrics import astray_objects, crowding, placement_errors
 
     resolve = DatabaseResolver()
     recs = []
+    counts = {"twin_objects": 0, "true_objects": 0, "astray_objects": 0, "close_objects_4mm": 0,
+              "true_close_objects_4mm": 0}
     for f in folders:
         path = twins / f"{f.name}.json"
         if path.is_file():
-            gt = SceneSpec.load(f / "scene.json")
-            recs += placement_errors(gt, SceneSpec.load(path), resolve(gt))
+            gt, twin = SceneSpec.load(f / "scene.json"), SceneSpec.load(path)
+            recs += placement_errors(gt, twin, resolve(gt))
+            counts["twin_objects"] += len(twin.objects)
+            counts["true_objects"] += len(gt.objects)
+            counts["astray_objects"] += astray_objects(gt, twin)
+            counts["close_objects_4mm"] += crowding(twin, resolve(twin))["close_objects"]
+            counts["true_close_objects_4mm"] += crowding(gt, resolve(gt))["close_objects"]
 
     def medians(rows: list[dict]) -> dict:
         return {"objects": len(rows), **{k: round(float(np.median([r[k] for r in rows])), 3) if rows else None
                                          for k in ("centre_error_mm", "width_ratio", "height_ratio")}}
 
     yaws = [r["handle_yaw_error_deg"] for r in recs if r["handle_yaw_error_deg"] is not None]
-    return {"all": medians(recs),
+    return {**counts, "all": medians(recs),
             "per_category": {c: medians([r for r in recs if r["category"] == c]) for c in ("bottle", "bowl", "can", "mug")},
             "mug_handle_yaw_error_deg_median": round(float(np.median(yaws)), 1) if yaws else None,
             "mug_handle_within_20deg_percent": round(100 * float(np.mean(np.asarray(yaws) <= 20)), 1) if yaws else None}
@@ -187,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         "Every object is the target once; plan and execute in the twin, then replay the joint trajectory in "
         "the original scene; success is judged there.",
         "",
-        "| twin | objects kept apart (mm) | unstable twins | scene CD mean (mm) | attempts | success "
+        "| twin | objects kept apart (mm; pairs closer than pushed) | unstable twins | scene CD mean (mm) | attempts | success "
         "| per category (bottle / bowl / can / mug) | thesis | s per attempt |",
         "|---|---:|---:|---:|---:|---:|---|---|---:|",
     ]
@@ -195,8 +207,8 @@ def main(argv: list[str] | None = None) -> int:
         cats = " / ".join(f"{100 * s.per_category[c]['rate']:.0f}%" if c in s.per_category else "-"
                           for c in ("bottle", "bowl", "can", "mug"))
         cd = recon.get("scene_chamfer_mm_mean")
-        gap = recon.get("refine_clearance_mm")
-        lines.append(f"| {VARIANTS[v][0]} | {'-' if gap is None else f'{gap:g}'} | "
+        gap, near = recon.get("refine_clearance_mm"), recon.get("refine_too_close_mm")
+        lines.append(f"| {VARIANTS[v][0]} | {'-' if gap is None else f'{gap:g} ({near:g})'} | "
                      f"{recon.get('unstable_scenes')} / {recon.get('simulated_scenes')} | "
                      f"{'-' if cd is None else f'{cd:.2f}'} | {s.n_attempts} | **{100 * s.success_rate:.1f}%** | {cats} | "
                      f"{THESIS[v]} | {s.mean_s:.2f} |")
@@ -207,8 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     lines += ["", "Twin geometry against the original scenes (objects paired by centre; medians): centre error "
               "in the table plane, largest horizontal extent and height of the twin's box over the original's, "
               "and the angle between a mug's handle axis in the twin and in the scene:", "",
-              "| twin | objects | centre error (mm) | width ratio | height ratio | width ratio bottle / bowl / can / mug "
-              "| mug handle yaw error (median, within 20°) |", "|---|---:|---:|---:|---:|---|---|"]
+              "| twin | objects paired | twin / true objects | astray (> 4 cm) | within 4 mm of a neighbour (twin / true) "
+              "| centre error (mm) | width ratio | height ratio | width ratio bottle / bowl / can / mug "
+              "| mug handle yaw error (median, within 20°) |", "|---|---:|---:|---:|---:|---:|---:|---:|---|---|"]
     for v, recon, _, _ in rows:
         g = recon["geometry"]
         per = " / ".join("-" if g["per_category"][c]["width_ratio"] is None else f"{g['per_category'][c]['width_ratio']:.2f}"
@@ -216,8 +229,11 @@ def main(argv: list[str] | None = None) -> int:
         yaw = ("-" if g["mug_handle_yaw_error_deg_median"] is None else
                f"{g['mug_handle_yaw_error_deg_median']:.0f}°, {g['mug_handle_within_20deg_percent']:.0f}%")
         a = g["all"]
-        lines.append(f"| {v} | {a['objects']} | {a['centre_error_mm']:.1f} | {a['width_ratio']:.2f} | "
-                     f"{a['height_ratio']:.2f} | {per} | {yaw} |" if a["objects"] else f"| {v} | 0 | - | - | - | - | - |")
+        counts = (f"{g['twin_objects']} / {g['true_objects']} | {g['astray_objects']} | "
+                  f"{g['close_objects_4mm']} / {g['true_close_objects_4mm']}")
+        lines.append(f"| {v} | {a['objects']} | {counts} | {a['centre_error_mm']:.1f} | {a['width_ratio']:.2f} | "
+                     f"{a['height_ratio']:.2f} | {per} | {yaw} |" if a["objects"]
+                     else f"| {v} | 0 | {counts} | - | - | - | - | - |")
     lines += [
         "",
         "Reconstruction seconds (all scenes, including the metrics and their stability simulation): "
@@ -255,6 +271,7 @@ def figures(rows: list, n_scenes: int, bundle: str, machine: str, load: tuple[fl
             "scene_cd_median_mm": recon.get("scene_chamfer_mm_median"),
             "unstable": recon.get("unstable_scenes"), "seconds_per_attempt": round(s.mean_s, 3),
             "refine_clearance_mm": recon.get("refine_clearance_mm"),
+            "refine_too_close_mm": recon.get("refine_too_close_mm"),
             "twin_geometry": recon.get("geometry"),
             "reconstruction_s": round(t_recon, 1), "thesis": THESIS[v],
         })

@@ -211,6 +211,35 @@ def placement_errors(original: SceneSpec, twin: SceneSpec, db: ObjectDatabase, t
     return out
 
 
+def crowding(spec: SceneSpec, db: ObjectDatabase, gap_m: float = 0.004) -> dict:
+    """How tightly ``spec``'s objects stand: ``{"objects", "close_objects"}``, the number
+    of objects whose collision hulls (the ones SAPIEN simulates) come within ``gap_m`` of a
+    neighbour's. The scene sampler leaves at least 5 mm between footprints, so a true scene
+    has none closer than that; in a twin such pairs make the grasp planner's lift check (a
+    2 mm octree of the neighbours) see the held object touch its neighbour."""
+    from recon.collision import penetration_depth, pose_hulls
+
+    hulls = [pose_hulls(db.get(o.category, o.model_id), o) for o in spec.objects]
+    close = set()
+    for i in range(len(hulls)):
+        for j in range(i + 1, len(hulls)):
+            if penetration_depth(hulls[i], hulls[j], clearance=gap_m) > 0:
+                close |= {i, j}
+    return {"objects": len(hulls), "close_objects": len(close)}
+
+
+def astray_objects(original: SceneSpec, twin: SceneSpec, distance_m: float = 0.04) -> int:
+    """Twin objects whose centre is farther than ``distance_m`` (table plane) from every
+    original object's: spurious objects of the reconstruction."""
+    if not twin.objects:
+        return 0
+    if not original.objects:
+        return len(twin.objects)
+    A = np.array([o.position[:2] for o in original.objects])
+    B = np.array([o.position[:2] for o in twin.objects])
+    return int((np.linalg.norm(B[:, None] - A[None], axis=2).min(axis=1) > distance_m).sum())
+
+
 @dataclass
 class Stability:
     """Outcome of the forward simulation of a twin: ``unstable`` = some object fell."""

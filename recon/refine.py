@@ -51,17 +51,25 @@ log = logging.getLogger(__name__)
 class RefineConfig:
     """Refinement settings (metres, degrees).
 
-    ``clearance_m`` gap left between separated hulls (hulls closer than half of it count as
-    overlapping): 5 mm, as the scene sampler leaves between objects; at 1 mm the grasp
-    planner's lift check (a 2 mm octree of the neighbours) found twin objects in contact
-    and could not lift them (22 of 203 twin attempts failed so on the 30 test scenes);
+    ``clearance_m`` gap left between separated hulls: 8 mm. The scene sampler leaves at
+    least 5 mm between footprints, and the grasp planner's lift check (the held object's
+    collision hulls against a 2 mm octree of the neighbours' surface samples) needs a
+    margin beyond that: at 1 mm it found twin objects in contact and could not lift them
+    (22 of 203 twin attempts failed so on the 30 test scenes); at 5 mm the fused all-views
+    twins still failed 25 of 203 attempts to plan, mostly the lift, and with the cached
+    twins refined again at 8 mm 17 of those 25 succeeded (11 of 11 sampled successes
+    stayed so). ``too_close_fraction``: hulls closer than this share of ``clearance_m``
+    count as overlapping and are pushed apart to ``clearance_m`` (below 1, so that a pair
+    just separated is not pushed again for rounding); at 0.5 the fused twins kept 30 of
+    211 objects within 4 mm of a neighbour (the true scenes: none).
     ``max_iterations`` separation sweeps per scale level; ``directions`` in-plane
     directions tried per push.
     """
 
     upright: bool = True
     support_clearance_m: float = 0.0005
-    clearance_m: float = 0.005
+    clearance_m: float = 0.008
+    too_close_fraction: float = 0.9
     max_iterations: int = 30
     max_translation_m: float = 0.04
     shrink_step: float = 0.02
@@ -76,6 +84,8 @@ class RefineConfig:
             raise ValueError(f"RefineConfig: need 0 < min_scale <= 1 and 0 < shrink_step < 1, got {self}")
         if self.max_iterations < 1 or self.max_translation_m < 0 or self.clearance_m < 0:
             raise ValueError(f"RefineConfig: invalid bounds {self}")
+        if not 0 <= self.too_close_fraction < 1:
+            raise ValueError(f"RefineConfig: too_close_fraction must be in [0, 1), got {self.too_close_fraction}")
 
 
 @dataclass
@@ -213,9 +223,9 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
         bodies.append(b)
         tilts.append(tilt)
 
-    # A pair counts as overlapping when its hulls are closer than half the clearance the
-    # pushes leave, so that a pair just separated is not pushed again for rounding.
-    margin = 0.5 * cfg.clearance_m
+    # A pair counts as overlapping when its hulls are closer than a share of the clearance
+    # the pushes leave, so that a pair just separated is not pushed again for rounding.
+    margin = cfg.too_close_fraction * cfg.clearance_m
     report.initial_penetrations = _records(bodies, _penetrations(bodies, 0.0), 0.0)
     pens = _penetrations(bodies, margin)
     dropped: set[int] = set()

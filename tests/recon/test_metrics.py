@@ -10,7 +10,9 @@ from data.conventions import rot_x, upright_pose
 from data.scene_spec import PlacedObject, SceneSpec
 from recon.metrics import (
     ChamferConfig,
+    astray_objects,
     chamfer,
+    crowding,
     evaluate_twin,
     object_surface_points,
     pair_objects,
@@ -69,6 +71,31 @@ def test_placement_errors_of_a_moved_widened_turned_object(small_scene, small_db
     assert r["centre_error_mm"] == pytest.approx(5.0) and r["height_ratio"] == pytest.approx(1.5)
     assert r["handle_yaw_error_deg"] == pytest.approx(30.0, abs=1e-6)
     assert all(recs[i]["centre_error_mm"] == 0 for i in recs if i != o.instance_id)
+
+
+def test_crowding_counts_objects_near_a_neighbour_and_astray_counts_spurious_ones(small_scene, small_db):
+    from recon.collision import penetration_depth, pose_hulls
+
+    assert crowding(small_scene, small_db) == {"objects": len(small_scene.objects), "close_objects": 0}
+    objs = list(small_scene.objects)
+    a, b = objs[0], objs[1]
+    ha = pose_hulls(small_db.get(a.category, a.model_id), a)
+    d = np.subtract(b.position, a.position)
+    d[2] = 0
+    d /= np.linalg.norm(d)
+    for step in np.arange(0.0005, 0.2, 0.0005):  # b toward a until their hulls are < 3 mm apart
+        moved = replace(b, position=tuple(np.asarray(b.position) - step * d))
+        if penetration_depth(ha, pose_hulls(small_db.get(b.category, b.model_id), moved), clearance=0.003) > 0:
+            break
+    objs[1] = moved
+    close = replace(small_scene, objects=objs)
+    assert crowding(close, small_db, gap_m=0.004)["close_objects"] == 2
+    assert crowding(close, small_db, gap_m=0.001)["close_objects"] == 0
+    assert astray_objects(small_scene, close) == 0
+    far = replace(objs[0], position=(objs[0].position[0] + 0.5, objs[0].position[1], objs[0].position[2]),
+                  instance_id=max(o.instance_id for o in objs) + 1)
+    assert astray_objects(small_scene, replace(small_scene, objects=[*objs, far])) == 1
+    assert astray_objects(replace(small_scene, objects=[]), small_scene) == len(small_scene.objects)
 
 
 def test_surface_density_is_uniform_over_area(small_db):

@@ -61,6 +61,41 @@ def test_refinement_removes_a_planted_penetration(small_scene, small_db):
     assert out.provenance["refinement"]["resolved"] is True
 
 
+def closer_than(small_scene, small_db, gap):
+    """small_scene with its second object moved toward the first until their hulls are
+    closer than ``gap`` (m) without touching."""
+    objs = list(small_scene.objects)
+    a, b = objs[0], objs[1]
+    ha = pose_hulls(small_db.get(a.category, a.model_id), a)
+    d = np.array(b.position) - np.array(a.position)
+    d[2] = 0
+    d /= np.linalg.norm(d)
+    for step in np.arange(0.0005, 0.2, 0.0005):
+        moved = replace(b, position=tuple(np.array(b.position) - step * d))
+        hb = pose_hulls(small_db.get(b.category, b.model_id), moved)
+        if penetration_depth(ha, hb, clearance=gap) > 0:
+            assert penetration_depth(ha, hb) == 0.0
+            objs[1] = moved
+            return replace(small_scene, objects=objs)
+    raise AssertionError("could not bring the pair that close")
+
+
+def test_a_pair_closer_than_the_clearance_is_pushed_to_it(small_scene, small_db):
+    # 3 mm apart: not touching, but closer than the 5 mm the scene sampler leaves (and than
+    # 0.9 of it), so the grasp planner's lift check would find the pair in contact.
+    close = closer_than(small_scene, small_db, 0.003)
+    cfg = RefineConfig(clearance_m=0.005, too_close_fraction=0.9, verify=False)
+    out, rep = refine_scene(close, small_db, cfg)
+    h = hulls(out, small_db)
+    assert penetration_depth(h[0], h[1], clearance=0.0045) == 0.0
+    assert sum(c.pushes for c in rep.objects) >= 2
+    # Counting only pairs closer than half the clearance, that pair was left where it was.
+    out, rep = refine_scene(close, small_db, replace(cfg, too_close_fraction=0.5))
+    assert all(c.pushes == 0 for c in rep.objects)
+    h = hulls(out, small_db)
+    assert penetration_depth(h[0], h[1], clearance=0.003) > 0
+
+
 def test_tilted_objects_are_stood_up_and_set_down(small_db):
     m = small_db.models("bottle")[0]
     T = upright_pose(0.0, 0.0, 0.3, 0.4)
@@ -118,3 +153,5 @@ def test_config_bounds_are_checked():
         RefineConfig(min_scale=0.0)
     with pytest.raises(ValueError):
         RefineConfig(max_iterations=0)
+    with pytest.raises(ValueError, match="too_close_fraction"):
+        RefineConfig(too_close_fraction=1.0)
