@@ -243,22 +243,45 @@ def observed_planning_scene(fuser: ObservationFuser, target_id: int, config: Gra
     return PlanningScene(pts, nrm, labels, target_id, table, geometry)
 
 
-def run_antipodal(spec: SceneSpec, db: ObjectDatabase, target_id: int, config: GraspConfig,
-                  assets: PandaAssets | None = None) -> AttemptResult:
-    """The simple antipodal baseline on ``spec``'s object ``target_id`` (a rendered world)."""
+@dataclass
+class RenderedAttempt:
+    """What an observation-based baseline's attempt starts from: its ``outcome`` (timings
+    from ``t0``, ``perf_counter`` seconds), the rendered ``world``, a ``planner`` and an
+    ``executor`` on it, and ``key`` (noise seed, scene crc32, target id), which seeds the
+    attempt's depth noise and samplings."""
+
+    outcome: GraspOutcome
+    world: GraspWorld
+    planner: GraspPlanner
+    executor: Executor
+    key: list[int]
+    t0: float
+
+
+def begin_rendered_attempt(spec: SceneSpec, db: ObjectDatabase, target_id: int, config: GraspConfig, method: str,
+                           noise_seed: int, assets: PandaAssets | None = None) -> RenderedAttempt:
+    """Build ``spec``'s rendered world for an attempt of ``method`` on ``target_id``
+    (``ValueError`` naming the scene when it holds no such object); ``world_s`` timed."""
     t0 = time.perf_counter()
     obj = next((o for o in spec.objects if o.instance_id == target_id), None)
     if obj is None:
         raise ValueError(f"scene {spec.scene_id}: no object with instance id {target_id}")
-    cfg = config.explore
-    method = "antipodal-noisy" if cfg.noisy_depth else "antipodal"
     outcome = GraspOutcome(scene_id=spec.scene_id, target_id=target_id, category=obj.category, method=method)
     world = GraspWorld(spec, db, config.world, render=True, assets=assets)
     outcome.timings["world_s"] = time.perf_counter() - t0
     planner = GraspPlanner(world.robot.assets, config.planner, base_pose=world.robot.base_pose)
-    executor = Executor(world)
+    key = [int(noise_seed), zlib.crc32(spec.scene_id.encode()), int(target_id)]
+    return RenderedAttempt(outcome, world, planner, Executor(world), key, t0)
+
+
+def run_antipodal(spec: SceneSpec, db: ObjectDatabase, target_id: int, config: GraspConfig,
+                  assets: PandaAssets | None = None) -> AttemptResult:
+    """The simple antipodal baseline on ``spec``'s object ``target_id`` (a rendered world)."""
+    cfg = config.explore
+    method = "antipodal-noisy" if cfg.noisy_depth else "antipodal"
+    a = begin_rendered_attempt(spec, db, target_id, config, method, cfg.noise_seed, assets)
+    outcome, world, planner, executor, key, t0 = a.outcome, a.world, a.planner, a.executor, a.key, a.t0
     t1 = time.perf_counter()
-    key = [int(cfg.noise_seed), zlib.crc32(spec.scene_id.encode()), int(target_id)]
     fuser, stats = explore(world, planner, executor, target_id, cfg, key)
     outcome.extra["explore"] = {**stats, "observations": len(fuser.observations)}
     scene = observed_planning_scene(fuser, target_id, config, spec.table)

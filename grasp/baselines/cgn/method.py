@@ -24,20 +24,20 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import zlib
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from grasp.antipodal import AntipodalSampler, GraspCandidate
-from grasp.baselines.antipodal_explore import ObservationFuser, observed_planning_scene
+from grasp.baselines.antipodal_explore import (
+    ObservationFuser,
+    begin_rendered_attempt,
+    observed_planning_scene,
+)
 from grasp.baselines.cgn.gripper import tcp_from_cgn
 from grasp.config import CGNConfig, GraspConfig
 from grasp.executor import AttemptResult, grasp_in_world
-from grasp.joint_commands import Executor
-from grasp.planner import GraspPlanner
-from grasp.success import NO_CANDIDATE, GraspOutcome
-from grasp.world import GraspWorld
+from grasp.success import NO_CANDIDATE
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
@@ -67,22 +67,14 @@ def run_cgn(spec: SceneSpec, db: ObjectDatabase, target_id: int, config: GraspCo
     """
     from grasp.baselines.cgn.predictor import CGNPredictor
 
-    t0 = time.perf_counter()
-    obj = next((o for o in spec.objects if o.instance_id == target_id), None)
-    if obj is None:
-        raise ValueError(f"scene {spec.scene_id}: no object with instance id {target_id}")
     cfg = config.cgn
     view_cfg = dataclasses.replace(config.explore, use_shoulder=True, n_views=0, thin_voxel=cfg.thin_voxel)
     method = "cgn-noisy" if view_cfg.noisy_depth else "cgn"
-    outcome = GraspOutcome(scene_id=spec.scene_id, target_id=target_id, category=obj.category, method=method)
     predictor = predictor or CGNPredictor(cfg)  # loads the weights first: a missing wheel fails here
-    world = GraspWorld(spec, db, config.world, render=True, assets=assets)
-    outcome.timings["world_s"] = time.perf_counter() - t0
-    planner = GraspPlanner(world.robot.assets, config.planner, base_pose=world.robot.base_pose)
-    executor = Executor(world)
+    a = begin_rendered_attempt(spec, db, target_id, config, method, view_cfg.noise_seed, assets)
+    outcome, world, planner, executor, key, t0 = a.outcome, a.world, a.planner, a.executor, a.key, a.t0
 
     t1 = time.perf_counter()
-    key = [int(view_cfg.noise_seed), zlib.crc32(spec.scene_id.encode()), int(target_id)]
     fuser = ObservationFuser(world, view_cfg, key)
     view = fuser.capture("shoulder")
     outcome.timings["observe_s"] = time.perf_counter() - t1
