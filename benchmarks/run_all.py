@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from benchmarks.harness import machine, write_section
+from benchmarks.harness import machine
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results"
@@ -113,10 +113,13 @@ THESIS_INDEX = [
 
 
 def assemble() -> Path:
+    """Write BENCHMARKS.md from the sections under ``results/``; it reads them and writes
+    nothing else (a section without its figures' JSON is named on stderr: rerun its script)."""
     sections = {p.stem: p.read_text().strip() for p in sorted(RESULTS.glob("*.md"))}
-    for name, text in sections.items():  # every section's figures also as JSON (its tables)
-        if not (RESULTS / f"{name}.json").is_file():
-            write_section(RESULTS / f"{name}.md", text)
+    missing = [name for name in sections if not (RESULTS / f"{name}.json").is_file()]
+    if missing:
+        print(f"[bench] sections without their figures' JSON (rerun their scripts): {', '.join(missing)}",
+              file=sys.stderr)
     keys = [k for k in ORDER if k in sections] + sorted(k for k in sections if k not in ORDER)
     head = [
         "# Benchmarks",

@@ -71,3 +71,18 @@ def test_every_committed_section_is_regenerated_by_the_registry():
     ``run_all`` and would go stale silently."""
     committed = {p.stem for p in run_all.RESULTS.glob("*.md")}
     assert committed <= set(run_all.ORDER), sorted(committed - set(run_all.ORDER))
+
+
+def test_assemble_orders_the_sections_and_writes_nothing_but_the_file(tmp_path, monkeypatch, capsys):
+    results = tmp_path / "results"
+    results.mkdir()
+    first, unknown = run_all.ORDER[0], "zz_extra"
+    harness.write_section(results / f"{first}.md", SECTION)
+    (results / f"{unknown}.md").write_text("## An extra section\n\nNo JSON beside it.\n")
+    monkeypatch.setattr(run_all, "RESULTS", results)
+    monkeypatch.setattr(run_all, "OUT", tmp_path / "BENCHMARKS.md")
+    out = run_all.assemble()
+    text = out.read_text()
+    assert text.index("## A benchmark") < text.index("## An extra section")  # registry order, then the rest
+    assert sorted(p.name for p in results.iterdir()) == [f"{first}.json", f"{first}.md", f"{unknown}.md"]
+    assert unknown in capsys.readouterr().err
