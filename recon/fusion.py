@@ -41,7 +41,8 @@ class FusionConfig:
     object, 18 of them seen in 1 or 2 views, while 195 of the 203 true objects were seen in
     3 or more (0.25 of 11 views rounds up to 3). With one view the fraction asks for nothing.
     Measured there: 211 fused objects (12 astray), scene CD 6.98 -> 6.36 mm; grasp success
-    through the twins 71.4 -> 70.4 %, no change at 203 attempts.
+    through the twins 71.4 -> 70.4 %, no change at 203 attempts (with the refinement's
+    5 mm clearance then; at 8 mm the same twins give 81.8 %, see ``RefineConfig``).
     """
 
     centre_radius_m: float = 0.04

@@ -55,13 +55,14 @@ class RefineConfig:
     least 5 mm between footprints, and the grasp planner's lift check (the held object's
     collision hulls against a 2 mm octree of the neighbours' surface samples) needs a
     margin beyond that: at 1 mm it found twin objects in contact and could not lift them
-    (22 of 203 twin attempts failed so on the 30 test scenes); at 5 mm the fused all-views
-    twins still failed 25 of 203 attempts to plan, mostly the lift, and with the cached
-    twins refined again at 8 mm 17 of those 25 succeeded (11 of 11 sampled successes
-    stayed so). ``too_close_fraction``: hulls closer than this share of ``clearance_m``
-    count as overlapping and are pushed apart to ``clearance_m`` (below 1, so that a pair
-    just separated is not pushed again for rounding); at 0.5 the fused twins kept 30 of
-    211 objects within 4 mm of a neighbour (the true scenes: none).
+    (22 of 203 twin attempts failed so on the 30 test scenes); at 5 mm, pushing only pairs
+    closer than half of it, the fused all-views twins kept 34 of 211 objects within 4 mm of
+    a neighbour (the true scenes: none) and 25 of their 203 attempts failed to plan, mostly
+    the lift; at 8 mm with ``too_close_fraction`` 0.9: none within 4 mm, 5 failed to plan,
+    success 70.4 -> 81.8 % (top-down 72.9 -> 73.4 %; ``benchmarks/results/twin_grasp_30.md``).
+    ``too_close_fraction``: hulls closer than this share of ``clearance_m`` count as
+    overlapping and are pushed apart to ``clearance_m`` (below 1, so that a pair just
+    separated is not pushed again for rounding).
     ``max_iterations`` separation sweeps per scale level; ``directions`` in-plane
     directions tried per push.
     """
