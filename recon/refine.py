@@ -8,15 +8,17 @@ slightly tilted objects, and neighbours whose estimated sizes made their meshes 
    axis (y) to the table normal (world +z), which keeps its heading (a mug's handle).
 2. **Support**: it is moved along z until its collision hulls rest on the table top
    (plus ``support_clearance_m``).
-3. **Separation**: pairs whose collision hulls (the ones SAPIEN simulates) overlap are
-   pushed apart by the smallest translation in the table plane
+3. **Separation**: pairs whose collision hulls (the ones SAPIEN simulates) overlap, or come
+   closer than ``too_close_fraction`` x ``clearance_m``, are pushed ``clearance_m`` apart
+   by the smallest translation in the table plane
    (:func:`recon.collision.separating_translation`, exact for the convex parts), split
    equally between the two, Gauss-Seidel over the pairs, deepest first, for up to
    ``max_iterations`` sweeps. No object moves farther than ``max_translation_m`` from its
    observed position. Pairs still overlapping then shrink uniformly by ``shrink_step`` (at
-   most down to ``min_scale`` of the matched size) and the sweeps resume. A pair that even
-   this cannot separate loses its lower-scoring object (``drop_unresolved``), so the result
-   is always free of penetration.
+   most down to ``min_scale`` of the matched size) and the sweeps resume. An interpenetrating
+   pair that even this cannot separate loses its lower-scoring object (``drop_unresolved``),
+   so the result is always free of penetration; a pair left only closer than the clearance
+   keeps both objects.
 4. **Verification**: SAPIEN forward simulation (:func:`data.sim.check_stability`, 2 s,
    fallen at 18 deg).
 
@@ -257,7 +259,12 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
                 bodies[i].factor *= 1 - cfg.shrink_step
                 bodies[i].rebuild(top_z, cfg.support_clearance_m)
         elif cfg.drop_unresolved:
-            d, i, j = pens[0]
+            # Only an interpenetrating pair costs an object; one merely closer than the
+            # margin stays as it is.
+            touching = [p for p in _penetrations(bodies, 0.0) if p[1] not in dropped and p[2] not in dropped]
+            if not touching:
+                break
+            d, i, j = touching[0]
             victim = i if bodies[i].score < bodies[j].score else j
             log.warning("refine: dropping %s/%s #%d: it cannot be separated from #%d (%.1f mm)",
                         bodies[victim].obj.category, bodies[victim].obj.model_id, bodies[victim].obj.instance_id,

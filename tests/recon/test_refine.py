@@ -96,6 +96,13 @@ def test_a_pair_closer_than_the_clearance_is_pushed_to_it(small_scene, small_db)
     assert penetration_depth(h[0], h[1], clearance=0.003) > 0
 
 
+def test_a_close_pair_that_may_not_move_keeps_both_objects(small_scene, small_db):
+    close = closer_than(small_scene, small_db, 0.003)
+    out, rep = refine_scene(close, small_db, RefineConfig(max_translation_m=0.0, min_scale=1.0, verify=False))
+    assert len(out.objects) == len(close.objects) and not any(c.dropped for c in rep.objects)
+    assert rep.remaining_penetrations == []  # not touching: only closer than the clearance
+
+
 def test_tilted_objects_are_stood_up_and_set_down(small_db):
     m = small_db.models("bottle")[0]
     T = upright_pose(0.0, 0.0, 0.3, 0.4)
