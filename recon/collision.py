@@ -189,6 +189,18 @@ def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0) -> f
     return depth
 
 
+def overlapping_pairs(objects: list[PosedHulls], clearance: float = 0.0) -> list[tuple[float, int, int]]:
+    """(depth, i, j) with i < j for every pair of ``objects`` whose hulls, grown by
+    ``clearance``, overlap (:func:`penetration_depth` > 0), deepest first."""
+    out = []
+    for i in range(len(objects)):
+        for j in range(i + 1, len(objects)):
+            d = penetration_depth(objects[i], objects[j], clearance)
+            if d > 0:
+                out.append((d, i, j))
+    return sorted(out, reverse=True)
+
+
 def plane_directions(n: int) -> np.ndarray:
     """(n, 3) unit vectors evenly spread in the world x-y plane."""
     if n < 3:

@@ -217,14 +217,10 @@ def crowding(spec: SceneSpec, db: ObjectDatabase, gap_m: float = 0.004) -> dict:
     neighbour's. The scene sampler leaves at least 5 mm between footprints, so a true scene
     has none closer than that; in a twin such pairs make the grasp planner's lift check (a
     2 mm octree of the neighbours) see the held object touch its neighbour."""
-    from recon.collision import penetration_depth, pose_hulls
+    from recon.collision import overlapping_pairs, pose_hulls
 
     hulls = [pose_hulls(db.get(o.category, o.model_id), o) for o in spec.objects]
-    close = set()
-    for i in range(len(hulls)):
-        for j in range(i + 1, len(hulls)):
-            if penetration_depth(hulls[i], hulls[j], clearance=gap_m) > 0:
-                close |= {i, j}
+    close = {k for _, i, j in overlapping_pairs(hulls, gap_m) for k in (i, j)}
     return {"objects": len(hulls), "close_objects": len(close)}
 
 

@@ -40,7 +40,7 @@ from data.conventions import quat_wxyz_from_matrix
 from data.rotations import rodrigues
 from data.scene_spec import PlacedObject, SceneSpec
 from data.sim import StabilityConfig
-from recon.collision import PosedHulls, penetration_depth, pose_hulls, separating_translation
+from recon.collision import PosedHulls, overlapping_pairs, pose_hulls, separating_translation
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
@@ -187,13 +187,7 @@ class _Body:
 
 def _penetrations(bodies: list[_Body], margin: float) -> list[tuple[float, int, int]]:
     """(depth, i, j) of every overlapping pair (hulls grown by ``margin``), deepest first."""
-    out = []
-    for i in range(len(bodies)):
-        for j in range(i + 1, len(bodies)):
-            d = penetration_depth(bodies[i].hulls, bodies[j].hulls, margin)
-            if d > 0:
-                out.append((d, i, j))
-    return sorted(out, reverse=True)
+    return overlapping_pairs([b.hulls for b in bodies], margin)
 
 
 def _records(bodies: list[_Body], pens: list[tuple[float, int, int]], margin: float) -> list[dict]:

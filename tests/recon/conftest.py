@@ -8,6 +8,8 @@ enough pixels per object for matching.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -76,3 +78,29 @@ class SurfaceDistance:
 def surface():
     """A shared :class:`SurfaceDistance`."""
     return SurfaceDistance()
+
+
+@pytest.fixture
+def closer_than():
+    """``closer_than(scene, db, gap)``: ``scene`` with its second object moved toward the
+    first, in the table plane, until their collision hulls are closer than ``gap`` (m)
+    without touching."""
+    from recon.collision import penetration_depth, pose_hulls
+
+    def move(scene, db, gap):
+        objs = list(scene.objects)
+        a, b = objs[0], objs[1]
+        ha = pose_hulls(db.get(a.category, a.model_id), a)
+        d = np.subtract(b.position, a.position)
+        d[2] = 0
+        d /= np.linalg.norm(d)
+        for step in np.arange(0.0005, 0.2, 0.0005):
+            moved = replace(b, position=tuple(np.asarray(b.position) - step * d))
+            hb = pose_hulls(db.get(b.category, b.model_id), moved)
+            if penetration_depth(ha, hb, clearance=gap) > 0:
+                assert penetration_depth(ha, hb) == 0.0, "stepped into contact: use a finer step"
+                objs[1] = moved
+                return replace(scene, objects=objs)
+        raise AssertionError(f"could not bring the pair closer than {gap} m")
+
+    return move

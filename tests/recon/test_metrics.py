@@ -73,25 +73,13 @@ def test_placement_errors_of_a_moved_widened_turned_object(small_scene, small_db
     assert all(recs[i]["centre_error_mm"] == 0 for i in recs if i != o.instance_id)
 
 
-def test_crowding_counts_objects_near_a_neighbour_and_astray_counts_spurious_ones(small_scene, small_db):
-    from recon.collision import penetration_depth, pose_hulls
-
+def test_crowding_counts_objects_near_a_neighbour_and_astray_counts_spurious_ones(small_scene, small_db, closer_than):
     assert crowding(small_scene, small_db) == {"objects": len(small_scene.objects), "close_objects": 0}
-    objs = list(small_scene.objects)
-    a, b = objs[0], objs[1]
-    ha = pose_hulls(small_db.get(a.category, a.model_id), a)
-    d = np.subtract(b.position, a.position)
-    d[2] = 0
-    d /= np.linalg.norm(d)
-    for step in np.arange(0.0005, 0.2, 0.0005):  # b toward a until their hulls are < 3 mm apart
-        moved = replace(b, position=tuple(np.asarray(b.position) - step * d))
-        if penetration_depth(ha, pose_hulls(small_db.get(b.category, b.model_id), moved), clearance=0.003) > 0:
-            break
-    objs[1] = moved
-    close = replace(small_scene, objects=objs)
+    close = closer_than(small_scene, small_db, 0.003)
     assert crowding(close, small_db, gap_m=0.004)["close_objects"] == 2
     assert crowding(close, small_db, gap_m=0.001)["close_objects"] == 0
     assert astray_objects(small_scene, close) == 0
+    objs = list(close.objects)
     far = replace(objs[0], position=(objs[0].position[0] + 0.5, objs[0].position[1], objs[0].position[2]),
                   instance_id=max(o.instance_id for o in objs) + 1)
     assert astray_objects(small_scene, replace(small_scene, objects=[*objs, far])) == 1

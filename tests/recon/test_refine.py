@@ -61,26 +61,7 @@ def test_refinement_removes_a_planted_penetration(small_scene, small_db):
     assert out.provenance["refinement"]["resolved"] is True
 
 
-def closer_than(small_scene, small_db, gap):
-    """small_scene with its second object moved toward the first until their hulls are
-    closer than ``gap`` (m) without touching."""
-    objs = list(small_scene.objects)
-    a, b = objs[0], objs[1]
-    ha = pose_hulls(small_db.get(a.category, a.model_id), a)
-    d = np.array(b.position) - np.array(a.position)
-    d[2] = 0
-    d /= np.linalg.norm(d)
-    for step in np.arange(0.0005, 0.2, 0.0005):
-        moved = replace(b, position=tuple(np.array(b.position) - step * d))
-        hb = pose_hulls(small_db.get(b.category, b.model_id), moved)
-        if penetration_depth(ha, hb, clearance=gap) > 0:
-            assert penetration_depth(ha, hb) == 0.0
-            objs[1] = moved
-            return replace(small_scene, objects=objs)
-    raise AssertionError("could not bring the pair that close")
-
-
-def test_a_pair_closer_than_the_clearance_is_pushed_to_it(small_scene, small_db):
+def test_a_pair_closer_than_the_clearance_is_pushed_to_it(small_scene, small_db, closer_than):
     # 3 mm apart: not touching, but closer than the 5 mm the scene sampler leaves (and than
     # 0.9 of it), so the grasp planner's lift check would find the pair in contact.
     close = closer_than(small_scene, small_db, 0.003)
@@ -96,7 +77,7 @@ def test_a_pair_closer_than_the_clearance_is_pushed_to_it(small_scene, small_db)
     assert penetration_depth(h[0], h[1], clearance=0.003) > 0
 
 
-def test_a_close_pair_that_may_not_move_keeps_both_objects(small_scene, small_db):
+def test_a_close_pair_that_may_not_move_keeps_both_objects(small_scene, small_db, closer_than):
     close = closer_than(small_scene, small_db, 0.003)
     out, rep = refine_scene(close, small_db, RefineConfig(max_translation_m=0.0, min_scale=1.0, verify=False))
     assert len(out.objects) == len(close.objects) and not any(c.dropped for c in rep.objects)
