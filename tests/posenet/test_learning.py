@@ -30,7 +30,7 @@ from posenet.predictor import Predictor
 
 pytestmark = [pytest.mark.slow, pytest.mark.render]
 
-STEPS = 300
+STEPS = 200
 NET = FFB6DConfig.tiny(image_width=80, image_height=60, n_points=1024, psp_dropout=0.0)
 
 

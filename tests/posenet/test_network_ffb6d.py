@@ -139,11 +139,14 @@ def test_tiny_model_overfits_synthetic_frames_end_to_end() -> None:
     batch = synthetic_box_batch(1, 120, 160, 2048, n_objects=4, seed=11)
     loss_fn = PoseLoss()
     opt = torch.optim.Adam(net.parameters(), lr=2e-3)
-    for _ in range(200):
-        loss = loss_fn(net(batch), batch)["loss"]
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    # Without oneDNN: its convolution backward is several times slower than the native
+    # kernels at this input size on a small CPU (as in tests/posenet/test_learning.py).
+    with torch.backends.mkldnn.flags(enabled=False):
+        for _ in range(200):
+            loss = loss_fn(net(batch), batch)["loss"]
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
     net.eval()
     with torch.no_grad():
         out = net(batch)
