@@ -19,12 +19,29 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 SMALL_COUNTS = {"bottle": (3, 2), "bowl": (3, 2), "can": (3, 2), "mug": (3, 2)}
 
 
+def shared_folder(tmp_path_factory, name: str, build) -> object:
+    """``build(folder)`` for a folder shared by the pytest-xdist workers of one run, and
+    what it returns. Each worker would otherwise build the same database and dataset again
+    (about 40 s of CPU each); here the first worker to ask builds, under a file lock, and
+    ``build`` must reuse a complete folder rather than rebuild it. Tests treat these folders
+    as read-only."""
+    from filelock import FileLock
+
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        base = base.parent  # the run's folder, above every worker's own
+    folder = base / f"shared-{name}"
+    with FileLock(str(folder) + ".lock"):
+        return build(folder)
+
+
 @pytest.fixture(scope="session")
 def small_db(tmp_path_factory):
     from data.objects.database import ObjectDatabase
 
-    root = tmp_path_factory.mktemp("objects") / "procedural-small"
-    return ObjectDatabase.build_procedural(root, seed=0, counts=SMALL_COUNTS, progress=False)
+    # ensure: opens the database when it is complete with these counts, else builds it
+    return shared_folder(tmp_path_factory, "objects", lambda root: ObjectDatabase.ensure(
+        root / "procedural-small", seed=0, counts=SMALL_COUNTS, progress=False))
 
 
 @pytest.fixture(scope="session")
@@ -50,6 +67,12 @@ def tiny_dataset(tmp_path_factory, small_db):
                  "test": {"count": 1, "models": "test", "views": [0, 500]}},
         "render": {"width": 160, "height": 120},
     }, "tiny_dataset")
-    root = tmp_path_factory.mktemp("tiny_dataset")
-    generate(cfg, root, progress=False)
-    return root
+
+    def build(root):
+        done = root.with_name(root.name + ".complete")  # beside it: the dataset holds only its own files
+        if not done.exists():
+            generate(cfg, root, progress=False)
+            done.touch()
+        return root
+
+    return shared_folder(tmp_path_factory, "tiny_dataset", build)
