@@ -3,6 +3,7 @@
 import hashlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -38,27 +39,37 @@ def digest(root: Path) -> dict[str, str]:
             for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def test_generate_layout_and_loader(tmp_path, small_db):
-    cfg = DatasetConfig.from_yaml(small_config(tmp_path, small_db.root))
-    out = tmp_path / "ds"
-    s = generate(cfg, out, progress=False)
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory, small_db):
+    """The small config generated once, in this process, without interruption:
+    ``(config path, output folder, summary)``; the reference the other runs must reproduce
+    byte for byte. Tests read it and never write into it."""
+    tmp = tmp_path_factory.mktemp("generate")
+    cfg_path = small_config(tmp, small_db.root)
+    out = tmp / "full"
+    return cfg_path, out, generate(DatasetConfig.from_yaml(cfg_path), out, progress=False)
+
+
+def test_generate_layout_and_loader(uninterrupted, tmp_path):
+    cfg_path, full, s = uninterrupted
     assert s.frames_rendered == 8 and s.scenes_sampled == 3
-    assert (out / "grasp" / "grasp_00000" / "scene.json").exists()
-    assert not list((out / "grasp" / "grasp_00000").glob("*.png"))
-    ds = FrameDataset(out / "train")
+    assert (full / "grasp" / "grasp_00000" / "scene.json").exists()
+    assert not list((full / "grasp" / "grasp_00000").glob("*.png"))
+    ds = FrameDataset(full / "train")
     assert len(ds) == 8
     f = ds[0]
     assert f.depth_noisy is not None and f.depth.shape == (120, 160)
-    again = generate(cfg, out, progress=False)  # nothing left to do
+    out = tmp_path / "ds"
+    shutil.copytree(full, out)
+    again = generate(DatasetConfig.from_yaml(cfg_path), out, progress=False)  # nothing left to do
     assert again.frames_rendered == 0 and again.frames_skipped == 8 and again.scenes_reused == 3
 
 
-def test_killed_and_resumed_equals_uninterrupted(tmp_path, small_db):
-    cfg_path = small_config(tmp_path, small_db.root)
-    full, resumed = tmp_path / "full", tmp_path / "resumed"
+def test_killed_and_resumed_equals_uninterrupted(uninterrupted, tmp_path):
+    cfg_path, full, _ = uninterrupted
+    resumed = tmp_path / "resumed"
     cmd = [sys.executable, "-m", "data", "generate", "--config", str(cfg_path), "--no-progress"]
     env = {**os.environ, "PYTHONHASHSEED": "0"}
-    subprocess.run(cmd + ["--out", str(full)], check=True, env=env, capture_output=True)
     proc = subprocess.Popen(cmd + ["--out", str(resumed)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and len(list(resumed.rglob("*_meta.json"))) < 3:
@@ -70,6 +81,7 @@ def test_killed_and_resumed_equals_uninterrupted(tmp_path, small_db):
     subprocess.run(cmd + ["--out", str(resumed)], check=True, env=env, capture_output=True)
     leftovers = [p for p in resumed.rglob(".*") if p.is_file()]
     assert not leftovers
+    # The command line, killed and resumed, writes the same bytes as the uninterrupted run.
     assert digest(resumed) == digest(full)
     # Two worker processes produce the same bytes as one.
     parallel = tmp_path / "parallel"
