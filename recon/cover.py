@@ -31,10 +31,17 @@ yaw search):
    ``max_growth``), a shorter one shifts the box just enough to contain it (at most
    ``max_shift_m`` in all). Bottles, bowls and cans are round: one growth factor for both
    horizontal axes. Nothing shrinks across: an observation bounds the object from inside.
-   The height is set to the points' ``100 - percentile`` height above the table when the
-   box is lower, or taller by more than ``height_slack_m`` (from above, the top is seen),
-   but the height's scale stays within ``max_anisotropy`` times the width's (a stray box
-   given a tall neighbour's points would become a tower that falls in the twin).
+   The height is raised, when the box is lower, to the highest level that the points over
+   the box's own footprint (for round classes its disc; grown by ``attach_m``) hold up as a
+   top: points within ``top_band_m`` below it spread over ``top_spread`` of the box both
+   ways (a lid or a rim does; a taller neighbour's side at one edge does not; a bottle's
+   narrow cap would not either, so a bottle rises to its points' top); a box taller
+   than all its points' top by more than ``height_slack_m`` is lowered to it (from above,
+   the top is seen; measured on the 30 twin-grasp scenes with all views fused, a 15 mm slack
+   left 31 of 211 twin objects 10-15 mm too tall, and a grasp planned at a twin's rim then
+   closes above the real one). The height's scale stays within ``max_anisotropy`` times the
+   width's (a stray box given a tall neighbour's points would become a tower that falls in
+   the twin).
 5. The object is set back on the plane (:func:`recon.support.rest_on_plane`).
 
 Objects are first set upright (the smallest rotation taking canonical y to world up, as
@@ -80,13 +87,17 @@ class CoverConfig:
     are left alone; ``max_growth``: bound on each axis' growth factor (dimensionless);
     ``edge_margin_m``: added to each end of that range (voxel centres lie up to half a voxel
     inside the surface); ``height_slack_m``: a twin taller than its points' top by more
-    than this is lowered to it; ``table_band_m``: points this close to the plane are table
+    than this is lowered to it (raising uses only the points over the box's own footprint,
+    grown by ``attach_m``); ``table_band_m``: points this close to the plane are table
     seen from the camera (free space above it); ``mug_yaw_step_deg``: spacing of the mug yaws tried (degrees);
     ``mug_max_shift_m``: bound on the mug's shift during that search; ``free_space_weight``:
     cost of a model footprint cell on seen table against a missed observed cell;
     ``max_tilt_deg``: objects tilted up to this are first set upright, those tilted more are
     left alone (degrees); ``max_anisotropy``: the height's scale factor over the model is at
-    most this times the larger horizontal one (dimensionless).
+    most this times the larger horizontal one (dimensionless). ``top_band_m``,
+    ``top_spread``: a height the box is raised to must be held up by points within this band
+    below it spreading over this fraction of the box along both horizontal axes
+    (:func:`supported_top`).
     """
 
     enabled: bool = True
@@ -99,7 +110,7 @@ class CoverConfig:
     edge_margin_m: float = 0.002
     min_voxels: int = 12
     max_growth: float = 4.0
-    height_slack_m: float = 0.015
+    height_slack_m: float = 0.004
     max_shift_m: float = 0.04
     table_band_m: float = 0.006
     mug_yaw_step_deg: float = 15.0
@@ -107,6 +118,8 @@ class CoverConfig:
     free_space_weight: float = 1.0
     max_tilt_deg: float = 45.0
     max_anisotropy: float = 2.0
+    top_band_m: float = 0.008
+    top_spread: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("min_height_m", "voxel_m", "cluster_eps_m", "max_reach_m", "max_shift_m"):
@@ -116,6 +129,9 @@ class CoverConfig:
             raise ValueError(f"CoverConfig.percentile must be in [0, 50), got {self.percentile!r}")
         if not self.max_anisotropy >= 1:
             raise ValueError(f"CoverConfig.max_anisotropy must be >= 1, got {self.max_anisotropy!r}")
+        if not self.top_band_m > 0 or not 0 <= self.top_spread <= 1:
+            raise ValueError(f"CoverConfig: top_band_m must be positive and top_spread in [0, 1], got "
+                             f"{self.top_band_m!r}, {self.top_spread!r}")
         if not self.max_growth >= 1:
             raise ValueError(f"CoverConfig.max_growth must be >= 1, got {self.max_growth!r}")
         if not (isinstance(self.min_voxels, int) and self.min_voxels >= 1):
@@ -218,6 +234,26 @@ def _cover_axis(lo: float, hi: float, extent: float, max_growth: float) -> tuple
     return f, shift
 
 
+def supported_top(heights: np.ndarray, xy: np.ndarray, axes: tuple[np.ndarray, np.ndarray],
+                  size: tuple[float, float], cfg: CoverConfig) -> float:
+    """The highest height (m above the plane) that the points hold up as an object's top: the
+    highest level whose points (within ``top_band_m`` below it) spread over at least
+    ``top_spread`` of the box's ``size`` along both horizontal ``axes`` (xy relative to the
+    box centre); the 90th percentile of those points' heights. A lid, or a rim seen as a ring, spans the footprint; the side of a taller
+    neighbour leaning into it, a sliver at one edge, does not. 0 when no level qualifies."""
+    if len(heights) == 0:
+        return 0.0
+    ru, rv = xy @ axes[0], xy @ axes[1]
+    level = float(np.percentile(heights, 100.0 - cfg.percentile))
+    while level > 0:
+        band = (heights <= level) & (heights > level - cfg.top_band_m)
+        if band.sum() >= 3 and np.ptp(ru[band]) >= cfg.top_spread * size[0] and np.ptp(rv[band]) >= cfg.top_spread * size[1]:
+            # the band's own top, not the level: a few stray points above the top lie in it too
+            return float(np.percentile(heights[band], 90.0))
+        level -= cfg.voxel_m
+    return 0.0
+
+
 def _raster(xy: np.ndarray, origin: np.ndarray, size: float, shape: tuple[int, int]) -> np.ndarray:
     """Boolean grid (shape) of the cells (``size`` metres, lower corner ``origin``) holding points (n, 2)."""
     grid = np.zeros(shape, dtype=bool)
@@ -304,10 +340,25 @@ def cover_object(obj: PlacedObject, extents: np.ndarray, points: np.ndarray, pla
     shift = shift + s_u * u + s_v * v
     if np.linalg.norm(shift) > cfg.max_shift_m:
         shift *= cfg.max_shift_m / np.linalg.norm(shift)
-    top = float(np.percentile(plane.signed_distance(points), 100.0 - cfg.percentile))
-    # from above an object's top is in view: a twin more than height_slack_m taller than its
-    # highest points is too tall (the one direction in which a box may shrink)
-    f_h = top / mesh[1] if (top > mesh[1] or top < mesh[1] - cfg.height_slack_m) else 1.0
+    heights = plane.signed_distance(points)
+    top = float(np.percentile(heights, 100.0 - cfg.percentile))
+    # Raised only to the top of the points over the box's own footprint (before this cover,
+    # grown by attach_m): a blob split between neighbours hands this object some of a taller
+    # neighbour's points at its edge, and those would raise it to the neighbour's height.
+    if CATEGORY_IDS[obj.category] in ALWAYS_SYMMETRIC_CLASS_IDS:  # round: the disc, not its box's corners
+        own = np.linalg.norm(xy - centre, axis=1) <= max(mesh[0], mesh[2]) / 2 + cfg.attach_m
+    else:
+        own = polygon_distance(xy, footprint(R, np.asarray(obj.position, dtype=np.float64), mesh)) <= cfg.attach_m
+    if own.sum() < cfg.min_voxels:
+        own_top = 0.0
+    elif obj.category == "bottle":  # its top is a cap, narrow for its box: the points' top
+        own_top = float(np.percentile(heights[own], 100.0 - cfg.percentile))
+    else:
+        own_top = supported_top(heights[own], local[own], (u, v), (mesh[0], mesh[2]), cfg)
+    # From above an object's top is in view: a twin more than height_slack_m taller than all
+    # its points is too tall (the one direction in which a box may shrink).
+    f_h = (own_top / mesh[1] if own_top > mesh[1] else
+           top / mesh[1] if top < mesh[1] - cfg.height_slack_m else 1.0)
     f_h = float(np.clip(f_h, 1.0 / cfg.max_growth, cfg.max_growth))
     # A box far taller for its width than its model (a stray detection given a neighbour's
     # points: measured in the demo, a mug 2.7 times its model's height that fell over in every
@@ -371,4 +422,4 @@ def cover_observations(placed: list[PlacedObject], views: list[DepthObservation]
 
 
 __all__ = ["CoverConfig", "DepthObservation", "cover_observations", "cover_object", "attribute_voxels",
-           "observed_voxels", "register_footprint", "polygon_distance"]
+           "observed_voxels", "register_footprint", "polygon_distance", "supported_top"]

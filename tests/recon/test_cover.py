@@ -104,6 +104,51 @@ def test_height_follows_the_top_but_a_tower_is_held_to_the_anisotropy_bound(smal
     assert rec["growth"][1] < 2.5  # not the 3x its points asked for
 
 
+def test_a_twin_too_tall_is_lowered_and_a_neighbours_points_do_not_raise_it(small_db):
+    """A can's twin 10 mm taller than its observed lid comes down to it (the slack is 4 mm:
+    a grasp planned at a twin's too-high rim closes above the real one). Points of a taller
+    neighbour handed to the can at the edge of its blob, beyond its own footprint, do not
+    raise it to the neighbour's height."""
+    from data.scene_spec import PlacedObject
+    from recon.cover import cover_object
+    from recon.support import TablePlane
+
+    cfg = CoverConfig()
+    plane = TablePlane(np.array([0.0, 0.0, 1.0]), 0.0)
+    can = small_db.models("can")[0]
+    w, h = can.extents[0], can.extents[1]
+    rng = np.random.default_rng(1)
+    r, t = w / 2 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
+    lid = np.stack([r * np.cos(t), r * np.sin(t), np.full(400, h)], axis=1)
+
+    def placed(height_scale):
+        T = upright_pose(0.0, 0.0, h * height_scale / 2, 0.0)
+        return PlacedObject.from_pose("can", can.model_id, T, extents_scale=(1.0, height_scale, 1.0))
+
+    tall = 1.0 + 0.010 / h  # 10 mm too tall
+    lowered, rec = cover_object(placed(tall), can.extents, lid, plane, cfg)
+    assert lowered.extents_scale[1] == pytest.approx(1.0, abs=0.01), rec
+    near = 1.0 + 0.003 / h  # within the slack: left alone
+    kept, _ = cover_object(placed(near), can.extents, lid, plane, cfg)
+    assert kept.extents_scale[1] == pytest.approx(near)
+    # 30 points of a neighbour 40 mm taller, 15-25 mm beyond the can's side
+    a = rng.uniform(0, 2 * np.pi, 30)
+    rho = w / 2 + rng.uniform(0.015, 0.025, 30)
+    neighbour = np.stack([rho * np.cos(a), rho * np.sin(a), np.full(30, h + 0.04)], axis=1)
+    covered, rec = cover_object(placed(1.0), can.extents, np.concatenate([lid, neighbour]), plane, cfg)
+    assert covered.extents_scale[1] == pytest.approx(1.0, abs=0.01), rec
+    # Nor does the side of a taller neighbour leaning over the can's edge: a sliver of the
+    # footprint (20 degrees of its rim), not a top that spans it.
+    a = rng.uniform(0.0, np.radians(20), 30)
+    rho = w / 2 - rng.uniform(0.0, 0.006, 30)
+    leaning = np.stack([rho * np.cos(a), rho * np.sin(a), h + rng.uniform(0.01, 0.06, 30)], axis=1)
+    covered, rec = cover_object(placed(1.0), can.extents, np.concatenate([lid, leaning]), plane, cfg)
+    assert covered.extents_scale[1] == pytest.approx(1.0, abs=0.01), rec
+    # A box too short still grows to a lid that spans it.
+    short, rec = cover_object(placed(0.8), can.extents, np.concatenate([lid, leaning]), plane, cfg)
+    assert short.extents_scale[1] == pytest.approx(1.0, abs=0.02), rec
+
+
 def test_config_rejects_bad_values():
     with pytest.raises(ValueError, match="percentile"):
         CoverConfig(percentile=60.0)
