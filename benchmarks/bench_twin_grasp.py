@@ -4,7 +4,8 @@
     python -m benchmarks.bench_twin_grasp --scenes 30 --variants ffb6d,ffb6d+refine,planes \
         --result benchmarks/results/twin_grasp_30.md          # the thesis's 30 test scenes
 
-For the first ``--scenes`` test scenes of ``cache/datasets/bench`` (top-down view unless named, SimKinect
+For the first ``--scenes`` test scenes of ``cache/datasets/bench`` (``--set grasp``: the 50 grasp
+scenes of the grasp baselines, rendered by ``configs/data/bench_grasp_views.yaml``; top-down view unless named, SimKinect
 depth, open set: only train-split models in the matching database), each twin variant is
 
 1. reconstructed with ``python -m recon`` (the command is printed), then
@@ -39,6 +40,7 @@ from benchmarks.harness import cpu_model, pin_threads, write_section
 pin_threads()  # one thread each: before numpy / torch create their pools
 
 import argparse  # noqa: E402
+import functools  # noqa: E402
 import json  # noqa: E402
 import shlex  # noqa: E402
 import subprocess  # noqa: E402
@@ -48,6 +50,14 @@ from pathlib import Path  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 RESULT = REPO / "benchmarks" / "results" / "twin_grasp.md"
 TEST_SCENES = REPO / "cache" / "datasets" / "bench" / "test"
+# The 50 grasp scenes of the Table 2.2 baselines, rendered from the test scenes' 11 views
+# (configs/data/bench_grasp_views.yaml): `--set grasp`.
+GRASP_SCENES = REPO / "cache" / "datasets" / "bench_grasp_views" / "grasp"
+SCENE_SETS = {
+    "test": (TEST_SCENES, "test", "python -m data generate --config configs/data/bench.yaml --out cache/datasets/bench"),
+    "grasp": (GRASP_SCENES, "grasp", "python -m data generate --config configs/data/bench.yaml --config "
+              "configs/data/bench_grasp_views.yaml --sets grasp --out cache/datasets/bench_grasp_views"),
+}
 DEFAULT_BUNDLE = REPO / "outputs" / "posenet" / "tiny" / "model.pt"
 VARIANTS = {
     "ffb6d": ("FFB6D-8OBB twin (thesis pipeline: matching + table support)",
@@ -104,6 +114,25 @@ def _summary(path: Path) -> tuple[dict, float]:
     return summary, sum(float(r.get("seconds", 0.0)) for r in data["scenes"])
 
 
+@functools.cache
+def database_resolver():
+    """One :class:`grasp.benchmark.DatabaseResolver` for the run (it opens each database once)."""
+    from grasp.benchmark import DatabaseResolver
+
+    return DatabaseResolver()
+
+
+@functools.cache
+def true_crowding(scene_json: Path) -> int:
+    """Objects of the true scene ``scene_json`` within 4 mm of a neighbour (the same for
+    every variant: computed once per scene)."""
+    from data.scene_spec import SceneSpec
+    from recon.metrics import crowding
+
+    gt = SceneSpec.load(scene_json)
+    return crowding(gt, database_resolver()(gt))["close_objects"]
+
+
 def twin_geometry(folders: list[Path], twins: Path) -> dict:
     """Medians of :func:`recon.metrics.placement_errors` over every paired object of the
     scenes' twins: centre error (mm), width and height ratios, per category, and the mug
@@ -113,10 +142,9 @@ def twin_geometry(folders: list[Path], twins: Path) -> dict:
     import numpy as np
 
     from data.scene_spec import SceneSpec
-    from grasp.benchmark import DatabaseResolver
     from recon.metrics import astray_objects, crowding, placement_errors
 
-    resolve = DatabaseResolver()
+    resolve = database_resolver()
     recs = []
     counts = {"twin_objects": 0, "true_objects": 0, "astray_objects": 0, "close_objects_4mm": 0,
               "true_close_objects_4mm": 0}
@@ -129,7 +157,7 @@ def twin_geometry(folders: list[Path], twins: Path) -> dict:
             counts["true_objects"] += len(gt.objects)
             counts["astray_objects"] += astray_objects(gt, twin)
             counts["close_objects_4mm"] += crowding(twin, resolve(twin))["close_objects"]
-            counts["true_close_objects_4mm"] += crowding(gt, resolve(gt))["close_objects"]
+            counts["true_close_objects_4mm"] += true_crowding(f / "scene.json")
 
     def medians(rows: list[dict]) -> dict:
         return {"objects": len(rows), **{k: round(float(np.median([r[k] for r in rows])), 3) if rows else None
@@ -144,7 +172,9 @@ def twin_geometry(folders: list[Path], twins: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--scenes", type=int, default=10, help="first N test scenes")
+    ap.add_argument("--scenes", type=int, default=10, help="first N scenes of the set")
+    ap.add_argument("--set", choices=sorted(SCENE_SETS), default="test",
+                    help="test: the held-out test scenes (unseen models); grasp: the 50 scenes of the grasp baselines")
     ap.add_argument("--bundle", type=Path, default=DEFAULT_BUNDLE, help="exported posenet bundle")
     ap.add_argument("--config", default=str(REPO / "configs" / "grasp" / "default.yaml"))
     ap.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated subset of {list(VARIANTS)}")
@@ -160,11 +190,13 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"unknown variants {unknown}; choose from {list(VARIANTS)}")
     if any(VARIANTS[v][2] for v in variants) and not args.bundle.is_file():
         raise SystemExit(f"no bundle {args.bundle}: run `python -m benchmarks.train_tiny` first (or pass --bundle)")
-    folders = sorted(p for p in TEST_SCENES.glob("test_*") if (p / "scene.json").is_file())[: args.scenes]
+    scene_dir, prefix, make_them = SCENE_SETS[args.set]
+    folders = sorted(p for p in scene_dir.glob(f"{prefix}_*") if (p / "scene.json").is_file())[: args.scenes]
     if not folders:
-        raise SystemExit(f"no test scenes under {TEST_SCENES}: python -m data generate --config "
-                         "configs/data/bench.yaml --out cache/datasets/bench")
-    root = REPO / "cache" / "twin_grasp" / f"first{len(folders)}"
+        raise SystemExit(f"no {args.set} scenes under {scene_dir}: {make_them}")
+    if args.set == "grasp" and not list(folders[0].glob("*_meta.json")):
+        raise SystemExit(f"{folders[0]} holds a scene spec but no rendered views: {make_them}")
+    root = REPO / "cache" / "twin_grasp" / (f"first{len(folders)}" if args.set == "test" else f"grasp{len(folders)}")
     frames = root / "frames"  # the chosen scene folders, linked, so the recon CLI sees only them
     frames.mkdir(parents=True, exist_ok=True)
     for f in folders:
@@ -174,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     # The recon CLI finds the object database through the dataset.json above the frames.
     meta = frames / "dataset.json"
     if not meta.exists():
-        meta.symlink_to(TEST_SCENES.parent / "dataset.json")
+        meta.symlink_to(scene_dir.parent / "dataset.json")
     config = load_config(args.config)
     rows = []
     load0 = os.getloadavg()[0]
@@ -188,12 +220,17 @@ def main(argv: list[str] | None = None) -> int:
     load1 = os.getloadavg()[0]
 
     lines = [
-        f"## Grasping through reconstructed twins, {len(folders)} test scenes, trajectory transfer "
-        f"(`python -m benchmarks.bench_twin_grasp --scenes {len(folders)}`)",
+        f"## Grasping through reconstructed twins, {len(folders)} {args.set} scenes, trajectory transfer "
+        f"(`python -m benchmarks.bench_twin_grasp --scenes {len(folders)}"
+        f"{'' if args.set == 'test' else ' --set ' + args.set}`)",
         "",
         f"Machine: {cpu_model()}, {os.cpu_count()} cores; load average {load0:.2f} / {load1:.2f} before / after. "
-        f"Scenes: the first {len(folders)} test scenes of `cache/datasets/bench` (test-split models, unseen by the "
-        f"network), top-down view unless the row says otherwise, SimKinect depth, open-set matching (train-split models only); grasp config "
+        + (f"Scenes: the first {len(folders)} test scenes of `cache/datasets/bench` (test-split models, unseen by the "
+           "network)" if args.set == "test" else
+           f"Scenes: the first {len(folders)} grasp scenes of the Table 2.2 baselines, rendered from 11 views "
+           "(`cache/datasets/bench_grasp_views`; models of both splits: the network was trained on scenes of the "
+           "train-split ones, and matching knows only those)")
+        + ", top-down view unless the row says otherwise, SimKinect depth, open-set matching (train-split models only); grasp config "
         f"`{Path(args.config).relative_to(REPO) if Path(args.config).is_relative_to(REPO) else args.config}`. "
         f"Network: `{args.bundle.relative_to(REPO) if args.bundle.is_relative_to(REPO) else args.bundle}`. "
         "Every object is the target once; plan and execute in the twin, then replay the joint trajectory in "
@@ -248,12 +285,14 @@ def main(argv: list[str] | None = None) -> int:
         "",
     ]
     text = "\n".join(lines)
-    write_section(args.result, text, figures(rows, len(folders), args.bundle.name, cpu_model(), (load0, load1)))
+    write_section(args.result, text, figures(rows, len(folders), args.bundle.name, cpu_model(), (load0, load1),
+                                             args.set))
     print(text)
     return 0
 
 
-def figures(rows: list, n_scenes: int, bundle: str, machine: str, load: tuple[float, float]) -> dict:
+def figures(rows: list, n_scenes: int, bundle: str, machine: str, load: tuple[float, float],
+            scene_set: str = "test") -> dict:
     """The table as ``{"rows": [{"twin", "network", "scenes", "views", "attempts",
     "success_rate" (percent), "failures", "per_category" (percent), "scene_cd_mean_mm",
     "scene_cd_median_mm", "unstable", "seconds_per_attempt"}]}``."""
@@ -263,7 +302,7 @@ def figures(rows: list, n_scenes: int, bundle: str, machine: str, load: tuple[fl
         out.append({
             "twin": v, "label": VARIANTS[v][0], "network": bundle if VARIANTS[v][2] else None,
             "segmentation": "network" if VARIANTS[v][2] else "ground truth",
-            "scenes": n_scenes, "views": "all" if "all" in args else "top-down", "depth": "SimKinect",
+            "scenes": n_scenes, "scene_set": scene_set, "views": "all" if "all" in args else "top-down", "depth": "SimKinect",
             "attempts": s.n_attempts, "success_rate": round(100 * s.success_rate, 2),
             "failures": dict(s.reasons),
             "per_category": {c: round(100 * d["rate"], 2) for c, d in s.per_category.items()},
