@@ -97,7 +97,7 @@ SECTIONS: tuple[Section, ...] = (
     # The twin methods on the 50 grasp scenes (rendered from 11 views), then every method there in one table.
     Section("twin_grasp_grasp50", "benchmarks.bench_twin_grasp",
             ("--set", "grasp", "--scenes", "50", "--variants",
-             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,planes-ffb6d,planes",
+             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover",
              "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_grasp50.md"), long=True),
     Section("grasp_scenes_50", "benchmarks.table_grasp50"),
     Section("grasp", "benchmarks.bench_grasp"),

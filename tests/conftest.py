@@ -7,6 +7,7 @@ Built once per test session under pytest's temporary folder, so tests never depe
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -17,6 +18,33 @@ os.environ.setdefault("OMP_NUM_THREADS", "2")
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 SMALL_COUNTS = {"bottle": (3, 2), "bowl": (3, 2), "can": (3, 2), "mug": (3, 2)}
+
+TESTS = Path(__file__).resolve().parent
+# The slowest files (seconds of one thread, measured on the whole suite run serially), run
+# first: `make test` hands whole files to its two xdist workers (--dist loadfile) in
+# collection order, and a long file dealt out last leaves the other worker idle while it runs.
+SLOWEST_FIRST = (
+    "posenet/test_learning.py",  # 162 s
+    "data/test_generate.py",  # 150 s
+    "posenet/test_network_ffb6d.py",  # 90 s
+    "posenet/test_ddp.py",  # 70 s
+    "test_notebooks.py",  # 65 s
+    "data/test_objects_shapenet.py",  # 55 s
+    "posenet/test_cli.py",  # 50 s
+    "data/test_datamodule.py",  # 45 s
+)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
+
+    def order(item) -> int:
+        try:
+            return rank.get(Path(item.path).resolve().relative_to(TESTS).as_posix(), len(rank))
+        except ValueError:  # a test outside tests/
+            return len(rank)
+
+    items.sort(key=order)  # stable: within a file, and for every other file, the order stays
 
 
 def shared_folder(tmp_path_factory, name: str, build) -> object:
