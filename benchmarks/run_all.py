@@ -97,7 +97,7 @@ SECTIONS: tuple[Section, ...] = (
     # The twin methods on the 50 grasp scenes (rendered from 11 views), then every method there in one table.
     Section("twin_grasp_grasp50", "benchmarks.bench_twin_grasp",
             ("--set", "grasp", "--scenes", "50", "--variants",
-             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover",
+             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,planes",
              "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_grasp50.md"), long=True),
     Section("grasp_scenes_50", "benchmarks.table_grasp50"),
     Section("grasp", "benchmarks.bench_grasp"),
@@ -113,6 +113,8 @@ THESIS_INDEX = [
     ("3.3.6 twin grasp success (46.36 %), 3.2.2 plane-based twin (65.01 %)", "Grasping through reconstructed twins"),
     ("3.3.6 reconstruction: scene Chamfer, 4 of 30 unstable", "Scene reconstruction"),
     ("Table 2.2 (simple antipodal baseline 71.25 %, CGN 74.81 % / 62.60 %)", "Grasp benchmark: antipodal"),
+    ("Table 2.2 and 3.2.2 side by side: every method on the same 50 grasp scenes, twins included",
+     "Every grasp method on the 50 grasp scenes"),
     ("2.2.4 SimKinect (CUDA 16 ms per image, sequential ~2 s)", "SimKinect"),
     ("3.3.4 NOCS 3D IoU bug", "3D IoU"),
 ]
