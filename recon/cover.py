@@ -236,11 +236,14 @@ def _cover_axis(lo: float, hi: float, extent: float, max_growth: float) -> tuple
 
 def supported_top(heights: np.ndarray, xy: np.ndarray, axes: tuple[np.ndarray, np.ndarray],
                   size: tuple[float, float], cfg: CoverConfig) -> float:
-    """The highest height (m above the plane) that the points hold up as an object's top: the
-    highest level whose points (within ``top_band_m`` below it) spread over at least
+    """The highest height (m above the plane) that the points hold up as an object's top.
+
+    Levels are tried from the points' ``100 - percentile`` height down, a voxel at a time;
+    the first whose points (within ``top_band_m`` below it) spread over at least
     ``top_spread`` of the box's ``size`` along both horizontal ``axes`` (xy relative to the
-    box centre); the 90th percentile of those points' heights. A lid, or a rim seen as a ring, spans the footprint; the side of a taller
-    neighbour leaning into it, a sliver at one edge, does not. 0 when no level qualifies."""
+    box centre) gives the 90th percentile of those points' heights. A lid, or a rim seen as
+    a ring, spans the footprint; the side of a taller neighbour leaning into it, a sliver at
+    one edge, does not. 0 when no level qualifies."""
     if len(heights) == 0:
         return 0.0
     ru, rv = xy @ axes[0], xy @ axes[1]
@@ -342,9 +345,10 @@ def cover_object(obj: PlacedObject, extents: np.ndarray, points: np.ndarray, pla
         shift *= cfg.max_shift_m / np.linalg.norm(shift)
     heights = plane.signed_distance(points)
     top = float(np.percentile(heights, 100.0 - cfg.percentile))
-    # Raised only to the top of the points over the box's own footprint (before this cover,
-    # grown by attach_m): a blob split between neighbours hands this object some of a taller
-    # neighbour's points at its edge, and those would raise it to the neighbour's height.
+    # Raised only to a top that the points over the box's own footprint (before this cover,
+    # grown by attach_m) hold up across it: a blob split between neighbours hands this object
+    # some of a taller neighbour's points at its edge, and those would raise it to the
+    # neighbour's height.
     if CATEGORY_IDS[obj.category] in ALWAYS_SYMMETRIC_CLASS_IDS:  # round: the disc, not its box's corners
         own = np.linalg.norm(xy - centre, axis=1) <= max(mesh[0], mesh[2]) / 2 + cfg.attach_m
     else:
