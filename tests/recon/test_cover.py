@@ -74,6 +74,25 @@ def test_a_turned_and_shifted_mug_is_laid_back_over_its_footprint(small_db):
     assert np.linalg.norm(shift - true_shift) <= 1.5 * cfg.voxel_m
 
 
+def can_seen_from_above(small_db, seed: int):
+    """A can model on the plane z = 0: ``(model, lid, placed)``, its lid as 400 points seen
+    from above (world, metres) and ``placed(extents_scale)``, the can standing at the origin
+    with that box scale."""
+    from data.scene_spec import PlacedObject
+
+    can = small_db.models("can")[0]
+    w, h = can.extents[0], can.extents[1]
+    rng = np.random.default_rng(seed)
+    r, t = w / 2 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
+    lid = np.stack([r * np.cos(t), r * np.sin(t), np.full(400, h)], axis=1)
+
+    def placed(extents_scale):
+        T = upright_pose(0.0, 0.0, h * extents_scale[1] / 2, 0.0)
+        return PlacedObject.from_pose("can", can.model_id, T, extents_scale=extents_scale)
+
+    return can, lid, placed
+
+
 def test_height_follows_the_top_but_a_tower_is_held_to_the_anisotropy_bound(small_db):
     """From above, the points' top is the object's top: a can's twin grows to it. A stray
     box given a tall neighbour's points would grow into a tower that falls in the twin: its
@@ -83,18 +102,7 @@ def test_height_follows_the_top_but_a_tower_is_held_to_the_anisotropy_bound(smal
 
     cfg = CoverConfig()
     plane = TablePlane(np.array([0.0, 0.0, 1.0]), 0.0)
-    can = small_db.models("can")[0]
-    w, h = can.extents[0], can.extents[1]
-    rng = np.random.default_rng(0)
-    r, t = w / 2 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
-
-    def placed(extents_scale):
-        T = upright_pose(0.0, 0.0, h * extents_scale[1] / 2, 0.0)
-        from data.scene_spec import PlacedObject
-
-        return PlacedObject.from_pose("can", can.model_id, T, extents_scale=extents_scale)
-
-    lid = np.stack([r * np.cos(t), r * np.sin(t), np.full(400, h)], axis=1)  # the true lid, seen from above
+    can, lid, placed = can_seen_from_above(small_db, seed=0)
     short, rec = cover_object(placed((1.0, 0.8, 1.0)), can.extents, lid, plane, cfg)
     assert short.extents_scale[1] == pytest.approx(1.0, abs=0.02), rec  # grown to the top
     tower_points = lid * np.array([1.0, 1.0, 3.0])  # a top three times the can's height
@@ -109,21 +117,17 @@ def test_a_twin_too_tall_is_lowered_and_a_neighbours_points_do_not_raise_it(smal
     a grasp planned at a twin's too-high rim closes above the real one). Points of a taller
     neighbour handed to the can at the edge of its blob, beyond its own footprint, do not
     raise it to the neighbour's height."""
-    from data.scene_spec import PlacedObject
     from recon.cover import cover_object
     from recon.support import TablePlane
 
     cfg = CoverConfig()
     plane = TablePlane(np.array([0.0, 0.0, 1.0]), 0.0)
-    can = small_db.models("can")[0]
+    can, lid, placed_scaled = can_seen_from_above(small_db, seed=1)
     w, h = can.extents[0], can.extents[1]
-    rng = np.random.default_rng(1)
-    r, t = w / 2 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
-    lid = np.stack([r * np.cos(t), r * np.sin(t), np.full(400, h)], axis=1)
+    rng = np.random.default_rng(2)
 
     def placed(height_scale):
-        T = upright_pose(0.0, 0.0, h * height_scale / 2, 0.0)
-        return PlacedObject.from_pose("can", can.model_id, T, extents_scale=(1.0, height_scale, 1.0))
+        return placed_scaled((1.0, height_scale, 1.0))
 
     tall = 1.0 + 0.010 / h  # 10 mm too tall
     lowered, rec = cover_object(placed(tall), can.extents, lid, plane, cfg)
