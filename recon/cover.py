@@ -41,7 +41,13 @@ yaw search):
    left 31 of 211 twin objects 10-15 mm too tall, and a grasp planned at a twin's rim then
    closes above the real one). The height's scale stays within ``max_anisotropy`` times the
    width's (a stray box given a tall neighbour's points would become a tower that falls in
-   the twin).
+   the twin). Matching stretches any model of the class to the network's box, so a tall
+   can may have come out as a squat can model stretched 5 times in height; when the box
+   the points ask for breaks that bound, the object first moves to the model of its class
+   (among ``candidates``, the matcher's set) whose height over width is nearest the box's,
+   same box (measured top-down on the 30 twin-grasp scenes before this: the bound had
+   squashed 34 of the 59 twin objects that stood more than 10 mm below their real tops,
+   every one of the 17 such cans).
 5. The object is set back on the plane (:func:`recon.support.rest_on_plane`).
 
 Objects are first set upright (the smallest rotation taking canonical y to world up, as
@@ -55,6 +61,7 @@ Frames: world z up, metres; the camera poses are ``T_world_from_cv`` (OpenCV cam
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -72,6 +79,7 @@ from recon.recover import convex_hull_xy, footprint, voxel_means
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
+    from data.objects.model import ObjectModel
     from data.scene_spec import PlacedObject
     from recon.support import TablePlane
 
@@ -306,15 +314,38 @@ def register_footprint(R: np.ndarray, points_canonical: np.ndarray, observed_xy:
     return best[1], best[2]
 
 
+def aspect(extents: np.ndarray) -> float:
+    """Height over the larger horizontal extent of a canonical box (x, y up, z)."""
+    return float(extents[1] / max(extents[0], extents[2]))
+
+
+def proportioned_model(box: np.ndarray, models: Sequence[ObjectModel]) -> ObjectModel:
+    """The model of ``models`` whose canonical height over width is nearest (in ratio) to
+    that of ``box`` (canonical extents, metres): the one its box needs least stretched."""
+    want = math.log(aspect(box))
+    return min(models, key=lambda m: abs(math.log(aspect(m.extents)) - want))
+
+
+def refit_model(obj: PlacedObject, model: ObjectModel, box: np.ndarray) -> PlacedObject:
+    """``obj`` on ``model`` instead of its own, scaled per axis to the canonical ``box``
+    (metres): same pose and box, other mesh (``scale`` the geometric mean, as matching sets it)."""
+    ratio = np.asarray(box, dtype=np.float64) / np.asarray(model.extents, dtype=np.float64)
+    g = float(np.prod(ratio) ** (1.0 / 3.0))
+    return replace(obj, model_id=model.model_id, scale=g, extents_scale=tuple(float(r) for r in ratio / g))
+
+
 def cover_object(obj: PlacedObject, extents: np.ndarray, points: np.ndarray, plane: TablePlane,
                  cfg: CoverConfig, model_points: np.ndarray | None = None,
-                 table_xy: np.ndarray | None = None) -> tuple[PlacedObject, dict]:
+                 table_xy: np.ndarray | None = None, alternatives: Sequence[ObjectModel] = ()
+                 ) -> tuple[PlacedObject, dict]:
     """``obj`` (its model's canonical ``extents``, metres) grown, shifted and, for a mug,
     turned to cover ``points`` (world, (n, 3)); the object and a record of what changed.
 
     ``model_points`` (k, 3) the model's canonical surface samples and ``table_xy`` (m, 2)
     the world cells where bare table was seen turn a mug (step 3); without them it keeps
-    its yaw.
+    its yaw. ``alternatives``: the models of the object's class it may move to when the
+    covering box is too tall for its own model's proportions (step 4); none: it keeps its
+    model and the box is held to ``max_anisotropy``.
     """
     R = np.asarray(obj.pose)[:3, :3]
     if len(points) < cfg.min_voxels:
@@ -368,12 +399,25 @@ def cover_object(obj: PlacedObject, extents: np.ndarray, points: np.ndarray, pla
     # points: measured in the demo, a mug 2.7 times its model's height that fell over in every
     # twin attempt) is held to max_anisotropy; this may lower it below its points' top.
     es = np.asarray(obj.extents_scale, dtype=np.float64) * obj.scale
+    swapped_from = None
+    if f_h * es[1] > cfg.max_anisotropy * max(es[0] * f_u, es[2] * f_v) and alternatives:
+        # The box the points ask for is too tall for this model's proportions (matching
+        # rescales any model of the class to the network's box, a squat can included): take
+        # the class's model whose proportions fit that box before holding it to the bound.
+        model = proportioned_model(mesh * np.array([f_u, f_h, f_v]), alternatives)
+        if model.model_id != obj.model_id:
+            swapped_from = obj.model_id
+            obj = refit_model(obj, model, mesh)  # the same box on the other model
+            es = np.asarray(obj.extents_scale, dtype=np.float64) * obj.scale
     width_factor = max(es[0] * f_u, es[2] * f_v)
     f_h = min(f_h, cfg.max_anisotropy * width_factor / es[1])
     growth = (float(f_u), float(f_h), float(f_v))
-    changed = bool(np.linalg.norm(shift) > 1e-4 or max(abs(g - 1.0) for g in growth) > 1e-3 or yaw_change != 0.0)
+    changed = bool(np.linalg.norm(shift) > 1e-4 or max(abs(g - 1.0) for g in growth) > 1e-3 or yaw_change != 0.0
+                   or swapped_from is not None)
     record = {"changed": changed, "voxels": int(len(points)), "shift_mm": round(1000 * float(np.linalg.norm(shift)), 2),
               "growth": [round(g, 4) for g in growth], "yaw_change_deg": round(math.degrees(yaw_change), 2)}
+    if swapped_from is not None:
+        record["model_swap"] = {"from": swapped_from, "to": obj.model_id}
     if not changed:
         return obj, record
     x, y = centre + shift
@@ -396,10 +440,14 @@ def upright(obj: PlacedObject, max_tilt_deg: float) -> PlacedObject:
 
 
 def cover_observations(placed: list[PlacedObject], views: list[DepthObservation], plane: TablePlane,
-                       db: ObjectDatabase, cfg: CoverConfig, clearance_m: float
+                       db: ObjectDatabase, cfg: CoverConfig, clearance_m: float,
+                       candidates: Callable[[str], Sequence[ObjectModel]] | None = None
                        ) -> tuple[list[PlacedObject], list[dict]]:
     """Every object of ``placed`` made to cover its observed points (module docstring); the
-    new objects (same order, resting on ``plane``) and one record per object."""
+    new objects (same order, resting on ``plane``) and one record per object.
+
+    ``candidates(category)``: the models an object of that class may be moved to (the
+    matcher's model set); None keeps every object's model."""
     from recon.support import rest_on_plane
 
     if not placed:
@@ -418,7 +466,10 @@ def cover_observations(placed: list[PlacedObject], views: list[DepthObservation]
             records.append({"changed": False, "reason": f"tilted more than {cfg.max_tilt_deg} deg: not set upright"})
             continue
         samples = model.surface_points()[0] if obj.category == "mug" else None
-        new, rec = cover_object(obj, model.extents, voxels[idx], plane, cfg, samples, table_xy)
+        alternatives = candidates(obj.category) if candidates is not None else ()
+        new, rec = cover_object(obj, model.extents, voxels[idx], plane, cfg, samples, table_xy, alternatives)
+        if new.model_id != obj.model_id:
+            model = db.get(new.category, new.model_id)
         new = rest_on_plane(new, model, plane, clearance_m)  # grown, or only set upright
         out.append(new)
         records.append(rec)
@@ -426,4 +477,5 @@ def cover_observations(placed: list[PlacedObject], views: list[DepthObservation]
 
 
 __all__ = ["CoverConfig", "DepthObservation", "cover_observations", "cover_object", "attribute_voxels",
-           "observed_voxels", "register_footprint", "polygon_distance", "supported_top"]
+           "observed_voxels", "register_footprint", "polygon_distance", "supported_top", "proportioned_model",
+           "refit_model", "aspect"]

@@ -18,7 +18,8 @@
    space of every view's depth, re-choosing among its best few models (:mod:`recon.fit`).
    Off by default.
 6. **Cover the observation** (``cover.enabled``, ``method="ffb6d"``, on by default): each
-   object grown and shifted (a mug also turned to its handle axis) until it holds the
+   object grown and shifted (a mug also turned to its handle axis; one too tall for its
+   model moved to a model of fitting proportions) until it holds the
    depth points above the table that are attributed to it (:mod:`recon.cover`).
 7. **Refinement** (``refine=True``): upright, resting, penetration-free, verified in SAPIEN
    (:mod:`recon.refine`).
@@ -51,7 +52,7 @@ from recon.baselines.planes import PlanesConfig
 from recon.cover import CoverConfig
 from recon.fit import FitConfig
 from recon.fusion import FusionConfig
-from recon.matching import MatchingConfig, MatchingError, ModelMatcher
+from recon.matching import MatchingConfig, MatchingError, ModelMatcher, candidate_models
 from recon.oracle import OracleConfig, PoseNoise
 from recon.recover import RecoveryConfig
 from recon.refine import RefineConfig, RefineReport
@@ -367,9 +368,11 @@ def reconstruct_scene(frames: list[Frame] | str | os.PathLike[str], db: ObjectDa
 
         t = time.perf_counter()
         views = [DepthObservation(_frame_depth(f, cfg.depth), f.intrinsics, f.camera_pose) for f in frames]
-        placed, covers = cover_observations(placed, views, plane, db, cfg.cover, cfg.support.clearance_m)
-        for rec, c in zip(records, covers, strict=True):
+        placed, covers = cover_observations(placed, views, plane, db, cfg.cover, cfg.support.clearance_m,
+                                            candidates=lambda category: candidate_models(db, category, cfg.model_set))
+        for rec, c, p in zip(records, covers, placed, strict=True):
             rec["cover"] = c
+            rec["model_id"] = p.model_id
         timings["cover"] = time.perf_counter() - t
 
     table = dataclasses.replace(cfg.table, top_z=plane.top_z)

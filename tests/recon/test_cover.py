@@ -96,7 +96,8 @@ def can_seen_from_above(small_db, seed: int):
 def test_height_follows_the_top_but_a_tower_is_held_to_the_anisotropy_bound(small_db):
     """From above, the points' top is the object's top: a can's twin grows to it. A stray
     box given a tall neighbour's points would grow into a tower that falls in the twin: its
-    height scale stays within ``max_anisotropy`` times its width scale."""
+    height scale stays within ``max_anisotropy`` times its width scale, on its own model or
+    on the best-proportioned one of its class."""
     from recon.cover import cover_object
     from recon.support import TablePlane
 
@@ -110,6 +111,55 @@ def test_height_follows_the_top_but_a_tower_is_held_to_the_anisotropy_bound(smal
     assert tower.extents_scale[1] == pytest.approx(cfg.max_anisotropy * max(tower.extents_scale[0], tower.extents_scale[2]))
     assert rec["growth"][1] == pytest.approx(cfg.max_anisotropy * max(rec["growth"][0], rec["growth"][2]), abs=1e-3)
     assert rec["growth"][1] < 2.5  # not the 3x its points asked for
+    # With the class's models to move to, a top beyond every can's proportions (6 times this
+    # one's height) is still held to the bound, on the can of the nearest proportions.
+    from recon.cover import aspect
+
+    cans = small_db.models("can")
+    spire, rec = cover_object(placed((1.0, 1.0, 1.0)), can.extents, lid * np.array([1.0, 1.0, 6.0]), plane, cfg,
+                              alternatives=cans)
+    assert spire.model_id == max(cans, key=lambda m: aspect(m.extents)).model_id
+    assert spire.extents_scale[1] == pytest.approx(cfg.max_anisotropy * max(spire.extents_scale[0], spire.extents_scale[2]))
+
+
+def test_a_box_too_tall_for_its_model_moves_to_a_model_of_fitting_proportions(small_db):
+    """Matching stretches any can model to the network's box, a squat one too; when the lid
+    asks for a box taller than ``max_anisotropy`` allows on that model, the twin moves to the
+    class's model whose height over width fits (here exactly the real one) and reaches the
+    lid, instead of being held below it. Without alternatives it keeps its model, held."""
+    from data.scene_spec import PlacedObject
+    from recon.cover import aspect, cover_object, proportioned_model
+    from recon.support import TablePlane
+
+    cfg = CoverConfig(max_anisotropy=1.5)  # the small database's cans differ less than the full one's
+    plane = TablePlane(np.array([0.0, 0.0, 1.0]), 0.0)
+    cans = small_db.models("can")
+    tall = max(cans, key=lambda m: aspect(m.extents))
+    squat = min(cans, key=lambda m: aspect(m.extents))
+    assert aspect(tall.extents) > cfg.max_anisotropy * aspect(squat.extents)
+    w, h = tall.extents[0], tall.extents[1]
+    rng = np.random.default_rng(3)
+    r, t = w / 2 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
+    lid = np.stack([r * np.cos(t), r * np.sin(t), np.full(400, h)], axis=1)  # the tall can's lid
+    # the network's box: the real width, two thirds of the height, on the squat model
+    box = np.array([w, 2 * h / 3, w])
+    ratio = box / squat.extents
+    twin = PlacedObject.from_pose("can", squat.model_id, upright_pose(0.0, 0.0, box[1] / 2, 0.0),
+                                  scale=float(np.prod(ratio) ** (1 / 3)),
+                                  extents_scale=tuple(ratio / np.prod(ratio) ** (1 / 3)))
+    assert proportioned_model(np.array([w, h, w]), cans).model_id == tall.model_id
+
+    moved, rec = cover_object(twin, squat.extents, lid, plane, cfg, alternatives=cans)
+    assert moved.model_id == tall.model_id and rec["model_swap"] == {"from": squat.model_id, "to": tall.model_id}
+    height = tall.extents[1] * np.asarray(moved.mesh_scale)[1]
+    assert height == pytest.approx(h, abs=0.003), rec  # up to the lid
+    assert tall.extents[0] * np.asarray(moved.mesh_scale)[0] == pytest.approx(w, abs=0.006)
+
+    held, rec = cover_object(twin, squat.extents, lid, plane, cfg)  # no alternatives: held to the bound
+    assert held.model_id == squat.model_id and "model_swap" not in rec
+    es = np.asarray(held.extents_scale)
+    assert es[1] == pytest.approx(cfg.max_anisotropy * max(es[0], es[2]))
+    assert squat.extents[1] * np.asarray(held.mesh_scale)[1] < h - 0.01
 
 
 def test_a_twin_too_tall_is_lowered_and_a_neighbours_points_do_not_raise_it(small_db):
