@@ -33,8 +33,7 @@ RESULTS = HERE / "results"
 OUT = HERE / "BENCHMARKS.md"
 
 SHIPPED = "models/ffb6d_8obb_tabletop.pt"
-TINY_FROM_SHIPPED_RUN = ["--config", "configs/posenet/tiny.yaml", "--name", "tiny", "--skip-fit", "--out",
-                         "outputs/posenet/shipped", "--ckpt", "outputs/posenet/shipped/checkpoints/steps/step0001240.ckpt"]
+TINY = "outputs/posenet/tiny/model.pt"  # the bundle `python -m benchmarks.train_tiny` exports
 
 
 @dataclass(frozen=True)
@@ -60,15 +59,16 @@ SECTIONS: tuple[Section, ...] = (
     Section("posenet_trained", "benchmarks.bench_posenet",
             ("--bundle", SHIPPED, "--frames", "cache/datasets/bench/test", "--sizes", "tiny",
              "--out", "benchmarks/results/posenet_trained.md"), long=True),
-    # The shipped run's step-1240 checkpoint is the tiny preset's end state.
-    Section("posenet_tiny_result", "benchmarks.train_tiny", tuple(TINY_FROM_SHIPPED_RUN), long=True),
+    # The 30-minute row: tiny.yaml trained on its own (the shipped run's step-1240 checkpoint
+    # is the same state only on a machine where 1240 steps fit in 30 minutes).
+    Section("posenet_tiny_result", "benchmarks.train_tiny", (), long=True),
     # The shipped run (<= 2 h).
     Section("posenet_shipped_result", "benchmarks.train_tiny",
             ("--config", "configs/posenet/shipped.yaml", "--name", "shipped", "--export", SHIPPED), long=True),
     Section("views", "benchmarks.bench_views", ("--results", "outputs/posenet/shipped/test_results/pred"), long=True),
     Section("failures", "benchmarks.bench_failures", ("--bundle", SHIPPED), long=True),
     Section("failures_tiny", "benchmarks.bench_failures",
-            ("--bundle", "outputs/posenet/shipped/model_tiny.pt", "--out", "benchmarks/results/failures_tiny.md",
+            ("--bundle", TINY, "--out", "benchmarks/results/failures_tiny.md",
              "--json", "benchmarks/results/failures_tiny.json"), long=True),
     Section("recon", "benchmarks.bench_recon", ("--study",), long=True),
     # The shipped network's twins with recon's defaults (top-down and all views fused), as the
@@ -78,6 +78,10 @@ SECTIONS: tuple[Section, ...] = (
             ("--scenes", "30", "--variants",
              "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine,planes-ffb6d,planes",
              "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_30.md"), long=True),
+    # The same twins from the 30-minute tiny network (issue 15: what the cover buys on its own).
+    Section("twin_grasp_30_tiny", "benchmarks.bench_twin_grasp",
+            ("--scenes", "30", "--variants", "ffb6d+refine+recover+cover,ffb6d+refine", "--bundle", TINY,
+             "--result", "benchmarks/results/twin_grasp_30_tiny.md"), long=True),
     Section("twin_grasp", "benchmarks.bench_twin_grasp",
             ("--scenes", "10", "--variants", "ffb6d+refine,ffb6d+refine+recover,ffb6d+refine+recover+cover",
              "--bundle", SHIPPED), long=True),
