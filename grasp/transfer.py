@@ -198,7 +198,8 @@ def run_recon(original: SceneSpec, twin: SceneSpec, db: ObjectDatabase, target_i
         outcome.wall_s = time.perf_counter() - t0
         empty = JointTrajectory(config.world.physics.timestep, np.zeros((0, 7)), np.zeros((0, 7)), np.zeros(0))
         return AttemptResult(outcome, empty)
-    in_twin = plan_and_execute_in(twin, twin_db or db, twin_id, config, "recon-twin", assets)
+    # Searched with the twin's margin (transfer.max_grasp_width); executed and replayed as configured.
+    in_twin = plan_and_execute_in(twin, twin_db or db, twin_id, config.for_reconstructed_twin(), "recon-twin", assets)
     t_out = in_twin.outcome
     outcome.twin = t_out.to_dict()
     for key in ("n_candidates", "n_tried", "grasp_pose", "grasp_cost", "grasp_width"):

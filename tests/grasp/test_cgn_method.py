@@ -20,9 +20,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _digest_without_cgn(cfg: GraspConfig) -> str:
-    """The digest as it was computed before the cgn section existed."""
+    """The digest as it was computed before the cgn (and the later transfer) section existed."""
     d = dataclasses.asdict(cfg)
-    del d["cgn"]
+    del d["cgn"], d["transfer"]
     return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
@@ -31,7 +31,7 @@ def test_the_cgn_section_at_its_defaults_leaves_every_earlier_digest_unchanged(n
     cfg = GraspConfig() if name is None else load_config(ROOT / "configs/grasp" / name)
     for c in (cfg, cfg.with_overrides(noisy=True), cfg.with_overrides(cost="between_fingers")):
         assert c.digest() == _digest_without_cgn(c)
-        for method in ("oracle", "recon", "antipodal"):
+        for method in ("oracle", "antipodal"):  # recon reads the transfer section: tests/grasp/test_transfer.py
             assert c.digest(method) == c.digest()
     # the method that reads the section always counts it; any other setting of it changes every digest
     assert cfg.digest("cgn") != cfg.digest()

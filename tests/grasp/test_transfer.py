@@ -145,3 +145,38 @@ def test_recon_plans_in_the_twin_and_replays_in_the_original(small_db, config):
     assert o.success, o.message
     assert o.stage == "replay" and o.method == "recon" and o.target_id == 1
     assert "replay_s" in o.timings
+
+
+def test_twin_grasps_are_searched_within_the_transfer_width(small_db, config, monkeypatch):
+    """A reconstructed twin's grasp is searched with ``transfer.max_grasp_width`` as the
+    sampler's widest grasp (the twin is millimetres off; the full opening lands a finger on
+    the real rim); the oracle keeps the gripper's opening, and only recon's digest counts
+    the section (cached attempts of the other methods keep their keys)."""
+    import grasp.transfer as transfer
+    from grasp.config import GraspConfig, TransferConfig
+
+    assert config.antipodal.max_width == pytest.approx(0.08)
+    narrowed = config.for_reconstructed_twin()
+    assert narrowed.antipodal.max_width == pytest.approx(config.transfer.max_grasp_width) == pytest.approx(0.07)
+    assert dataclasses.replace(narrowed, antipodal=config.antipodal) == config
+    wide = dataclasses.replace(config, transfer=TransferConfig(max_grasp_width=0.1))
+    assert wide.for_reconstructed_twin().antipodal.max_width == pytest.approx(0.08)  # never wider than the sampler's
+    with pytest.raises(ValueError, match="max_grasp_width"):
+        TransferConfig(max_grasp_width=0.0)
+    assert GraspConfig().digest("oracle") == GraspConfig().digest("antipodal") == GraspConfig().digest()
+    assert GraspConfig().digest("recon") != GraspConfig().digest()
+
+    seen = {}
+
+    def planned_with(spec, db, target_id, cfg, method, assets=None):
+        seen[method] = cfg.antipodal.max_width
+        raise RuntimeError("stop after the search settings")
+
+    monkeypatch.setattr(transfer, "plan_and_execute_in", planned_with)
+    can = upright(small_db, "can", "can-0002", 0.0, -0.05, instance_id=1)
+    scene = SceneSpec("one-can", objects=[can])
+    with pytest.raises(RuntimeError, match="stop after"):
+        run_recon(scene, scene, small_db, 1, config)
+    with pytest.raises(RuntimeError, match="stop after"):
+        transfer.run_oracle(scene, small_db, 1, config)
+    assert seen == {"recon-twin": pytest.approx(0.07), "oracle": pytest.approx(0.08)}
