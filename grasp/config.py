@@ -247,9 +247,16 @@ class TransferConfig:
     test scenes (shipped network, recon's defaults): with 0.08, wide mug grasps (69-76 mm)
     were 14 of the 21 failed mug attempts; 0.07 (5 mm a side) took slips 18 -> 10 and
     success 80.3 -> 84.7 %. The oracle twin, exact, keeps the full opening.
+
+    ``full_width_fallback``: when no grasp within ``max_grasp_width`` succeeds in the twin
+    (none found, none planned, or it failed there), search a fresh twin again with the full
+    opening: a grasp with little to spare beats none (with all views fused, 6 of 203
+    attempts had no candidate within 70 mm). Only the twin is tried twice; the real scene
+    replays one trajectory.
     """
 
     max_grasp_width: float = 0.07
+    full_width_fallback: bool = True
 
     def __post_init__(self) -> None:
         if not self.max_grasp_width > 0:

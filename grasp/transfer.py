@@ -199,7 +199,13 @@ def run_recon(original: SceneSpec, twin: SceneSpec, db: ObjectDatabase, target_i
         empty = JointTrajectory(config.world.physics.timestep, np.zeros((0, 7)), np.zeros((0, 7)), np.zeros(0))
         return AttemptResult(outcome, empty)
     # Searched with the twin's margin (transfer.max_grasp_width); executed and replayed as configured.
-    in_twin = plan_and_execute_in(twin, twin_db or db, twin_id, config.for_reconstructed_twin(), "recon-twin", assets)
+    narrowed = config.for_reconstructed_twin()
+    in_twin = plan_and_execute_in(twin, twin_db or db, twin_id, narrowed, "recon-twin", assets)
+    if config.transfer.full_width_fallback and narrowed != config and not in_twin.outcome.success:
+        # Nothing within the margin worked in the twin (none planned, or it failed there): the
+        # twin, a fresh one, is searched again with the full opening rather than giving up.
+        outcome.extra["full_width_after"] = in_twin.outcome.reason
+        in_twin = plan_and_execute_in(twin, twin_db or db, twin_id, config, "recon-twin", assets)
     t_out = in_twin.outcome
     outcome.twin = t_out.to_dict()
     for key in ("n_candidates", "n_tried", "grasp_pose", "grasp_cost", "grasp_width"):

@@ -180,3 +180,19 @@ def test_twin_grasps_are_searched_within_the_transfer_width(small_db, config, mo
     with pytest.raises(RuntimeError, match="stop after"):
         transfer.run_oracle(scene, small_db, 1, config)
     assert seen == {"recon-twin": pytest.approx(0.07), "oracle": pytest.approx(0.08)}
+
+
+def test_a_twin_with_no_grasp_within_the_margin_is_searched_with_the_full_opening(small_db, config):
+    """A can 76 mm across has no body grasp within the twin's 70 mm; what the narrowed
+    search finds there (a pinch at its lid) fails in the twin. Rather than giving up, a
+    fresh twin is searched with the full 80 mm opening, and the grasp across the body is
+    planned, executed and replayed; without the fallback the attempt fails."""
+    can = upright(small_db, "can", "can-0002", 0.0, -0.05, instance_id=1, scale=0.076 / 0.058254)
+    scene = SceneSpec("wide-can", objects=[can])
+    strict = dataclasses.replace(config, transfer=dataclasses.replace(config.transfer, full_width_fallback=False))
+    o = run_recon(scene, scene, small_db, 1, strict).outcome
+    assert not o.success and "full_width_after" not in o.extra
+    o = run_recon(scene, scene, small_db, 1, config).outcome
+    assert o.extra["full_width_after"] == "slipped", o.message
+    assert config.transfer.max_grasp_width < o.grasp_width <= config.antipodal.max_width
+    assert o.success, o.message
