@@ -59,6 +59,7 @@ SCENE_SETS = {
               "configs/data/bench_grasp_views.yaml --sets grasp --out cache/datasets/bench_grasp_views"),
 }
 DEFAULT_BUNDLE = REPO / "outputs" / "posenet" / "tiny" / "model.pt"
+SHIPPED_BUNDLE = REPO / "models" / "ffb6d_8obb_tabletop.pt"
 VARIANTS = {
     "ffb6d": ("FFB6D-8OBB twin (thesis pipeline: matching + table support)",
               ["--no-refine", "--no-recover", "--no-fit", "--no-cover"], True),
@@ -219,10 +220,13 @@ def main(argv: list[str] | None = None) -> int:
         rows.append((v, {**recon, "geometry": twin_geometry(folders, work / "twins")}, summary, t_recon))
     load1 = os.getloadavg()[0]
 
+    bundle = args.bundle.resolve().relative_to(REPO) if args.bundle.resolve().is_relative_to(REPO) else args.bundle
+    # Sections of the shipped network keep the plain title; another network's names it.
+    other = "" if args.bundle.resolve() == SHIPPED_BUNDLE else f", network `{bundle}`"
     lines = [
-        f"## Grasping through reconstructed twins, {len(folders)} {args.set} scenes, trajectory transfer "
+        f"## Grasping through reconstructed twins, {len(folders)} {args.set} scenes, trajectory transfer{other} "
         f"(`python -m benchmarks.bench_twin_grasp --scenes {len(folders)}"
-        f"{'' if args.set == 'test' else ' --set ' + args.set}`)",
+        f"{'' if args.set == 'test' else ' --set ' + args.set}{f' --bundle {bundle}' if other else ''}`)",
         "",
         f"Machine: {cpu_model()}, {os.cpu_count()} cores; load average {load0:.2f} / {load1:.2f} before / after. "
         + (f"Scenes: the first {len(folders)} test scenes of `cache/datasets/bench` (test-split models, unseen by the "
@@ -232,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
            "train-split ones, and matching knows only those)")
         + ", top-down view unless the row says otherwise, SimKinect depth, open-set matching (train-split models only); grasp config "
         f"`{Path(args.config).relative_to(REPO) if Path(args.config).is_relative_to(REPO) else args.config}`. "
-        f"Network: `{args.bundle.relative_to(REPO) if args.bundle.is_relative_to(REPO) else args.bundle}`. "
+        f"Network: `{bundle}`. "
         "Every object is the target once; plan and execute in the twin, then replay the joint trajectory in "
         "the original scene; success is judged there.",
         "",

@@ -103,6 +103,10 @@ SECTIONS: tuple[Section, ...] = (
             ("--set", "grasp", "--scenes", "50", "--variants",
              "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,planes",
              "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_grasp50.md"), long=True),
+    # The top-down twin rerun on its own after a change to it; its row replaces the one above in the table.
+    Section("twin_grasp_grasp50_topdown", "benchmarks.bench_twin_grasp",
+            ("--set", "grasp", "--scenes", "50", "--variants", "ffb6d+refine+recover+cover", "--bundle", SHIPPED,
+             "--result", "benchmarks/results/twin_grasp_grasp50_topdown.md"), long=True),
     Section("grasp_scenes_50", "benchmarks.table_grasp50"),
     Section("grasp", "benchmarks.bench_grasp"),
     Section("planner", "benchmarks.bench_planner"),

@@ -9,7 +9,8 @@ Reads the figures the grasp benchmarks already wrote (nothing is rerun):
   single-view methods on the shoulder camera's cloud, every object the target once;
 * ``twin_grasp_grasp50`` (``python -m benchmarks.bench_twin_grasp --set grasp --scenes 50``):
   the twin methods on the same 50 scenes, rendered from 11 views (top-down, or all fused),
-  SimKinect depth, plan in the twin and replay the joint trajectory in the scene.
+  SimKinect depth, plan in the twin and replay the joint trajectory in the scene; a variant
+  rerun on its own into ``twin_grasp_grasp50_topdown`` replaces its row (:data:`TWIN_SOURCES`).
 
 and writes ``benchmarks/results/grasp_scenes_50.md`` and ``.json`` (``{"rows": [{"method",
 "input", "attempts", "success_rate" (percent), "per_category" (percent), "seconds_per_attempt",
@@ -40,6 +41,9 @@ SINGLE_VIEW = (
     ("grasp_cgn_noisy", "Contact-GraspNet, pretrained (2.5)", "SimKinect depth, shoulder view", "62.60 %"),
 )
 TWIN_THESIS = {"ffb6d": "46.36 % (its 30 test scenes)", "planes": "65.01 %"}
+TWIN_SOURCES = ("twin_grasp_grasp50", "twin_grasp_grasp50_topdown")
+"""The twin sections on these scenes, in order; a later one's row of a twin variant replaces
+an earlier one's (a variant rerun on its own after a change to it). Only the first is required."""
 
 
 def _bench_grasp_row(results: Path, name: str) -> dict | None:
@@ -70,17 +74,21 @@ def collect(results: Path = RESULTS) -> tuple[list[dict], list[str]]:
             missing.append(name)
             continue
         rows.append({"method": method, "input": inp, **figures, "thesis": thesis, "source": name})
-    twin = results / "twin_grasp_grasp50.json"
-    if not twin.is_file():
-        missing.append(twin.stem)
-    else:
-        for r in json.loads(twin.read_text())["rows"]:
-            views = "11 views fused" if r["views"] == "all" else "top-down view"
-            seg = "" if r.get("segmentation") != "ground truth" else ", ground-truth segmentation"
-            rows.append({"method": r["label"], "input": f"SimKinect depth, {views}{seg}", "attempts": r["attempts"],
-                         "success_rate": r["success_rate"], "per_category": r["per_category"],
-                         "seconds_per_attempt": r["seconds_per_attempt"], "thesis": TWIN_THESIS.get(r["twin"], "-"),
-                         "source": f"{twin.stem}:{r['twin']}"})
+    if not (results / f"{TWIN_SOURCES[0]}.json").is_file():
+        missing.append(TWIN_SOURCES[0])
+    twins: dict[str, tuple[str, dict]] = {}  # variant -> (section, row); a later section's row replaces
+    for name in TWIN_SOURCES:
+        path = results / f"{name}.json"
+        if path.is_file():
+            for r in json.loads(path.read_text())["rows"]:
+                twins[r["twin"]] = (name, r)
+    for name, r in twins.values():
+        views = "11 views fused" if r["views"] == "all" else "top-down view"
+        seg = "" if r.get("segmentation") != "ground truth" else ", ground-truth segmentation"
+        rows.append({"method": r["label"], "input": f"SimKinect depth, {views}{seg}", "attempts": r["attempts"],
+                     "success_rate": r["success_rate"], "per_category": r["per_category"],
+                     "seconds_per_attempt": r["seconds_per_attempt"], "thesis": TWIN_THESIS.get(r["twin"], "-"),
+                     "source": f"{name}:{r['twin']}"})
     return rows, missing
 
 
@@ -99,17 +107,17 @@ def main(argv: list[str] | None = None) -> int:
         "object the target once, success judged by the same criteria (thesis 2.2.3). Single-view methods see the "
         "shoulder camera; twin methods reconstruct from the scenes rendered from 11 views "
         "(`configs/data/bench_grasp_views.yaml`), plan in the twin and replay the joint trajectory in the scene. "
-        "Figures are read from each method's own section in this file (its command and machine are there); "
-        "seconds per attempt are wall seconds on the machine each ran on.",
+        "Figures are read from each method's own section in this file (its command and machine are there; "
+        "`section` names its results file); seconds per attempt are wall seconds on the machine each ran on.",
         "",
-        "| method | input | attempts | success | bottle / bowl / can / mug | s per attempt | thesis |",
-        "|---|---|---:|---:|---|---:|---|",
+        "| method | input | attempts | success | bottle / bowl / can / mug | s per attempt | thesis | section |",
+        "|---|---|---:|---:|---|---:|---|---|",
     ]
     for r in rows:
         cats = " / ".join(f"{r['per_category'][c]:.0f}%" if c in r["per_category"] else "-" for c in CATEGORIES)
         sec = "-" if r["seconds_per_attempt"] is None else f"{r['seconds_per_attempt']:.1f}"
         lines.append(f"| {r['method']} | {r['input']} | {r['attempts']} | **{r['success_rate']:.1f}%** | {cats} | "
-                     f"{sec} | {r['thesis']} |")
+                     f"{sec} | {r['thesis']} | `{r['source'].split(':')[0]}` |")
     text = "\n".join(lines) + "\n"
     write_section(args.out, text, {"rows": rows, "missing": missing})
     print(text)

@@ -28,3 +28,13 @@ def test_rows_come_from_each_methods_figures_and_missing_ones_are_named(tmp_path
     assert by_source["grasp_cgn"]["per_category"] == {"bowl": 70.0} and by_source["grasp_cgn"]["thesis"] == "74.81 %"
     p = by_source["twin_grasp_grasp50:planes"]
     assert p["input"] == "SimKinect depth, top-down view, ground-truth segmentation" and p["thesis"] == "65.01 %"
+    # a variant rerun on its own replaces its row, in its place; the others stay
+    (tmp_path / "twin_grasp_grasp50.json").write_text(json.dumps({"rows": [
+        {**twin["rows"][0], "twin": "ffb6d+cover", "label": "twin", "segmentation": None, "success_rate": 70.0},
+        twin["rows"][0]]}))
+    (tmp_path / "twin_grasp_grasp50_topdown.json").write_text(json.dumps({"rows": [
+        {**twin["rows"][0], "twin": "ffb6d+cover", "label": "twin", "segmentation": None, "success_rate": 75.0}]}))
+    rows, _ = collect(tmp_path)
+    twins = [r for r in rows if r["source"].startswith("twin_grasp_grasp50")]
+    assert [(r["source"], r["success_rate"]) for r in twins] == [
+        ("twin_grasp_grasp50_topdown:ffb6d+cover", 75.0), ("twin_grasp_grasp50:planes", 80.0)]
