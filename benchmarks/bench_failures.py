@@ -176,7 +176,8 @@ def section(js: dict[str, Any]) -> str:
     if js["limit"] is not None:
         views += f", --limit {js['limit']}"
     lines = [
-        "## Failure anatomy: every ground-truth object, matched or why not (`python -m benchmarks.bench_failures`)",
+        f"## Failure anatomy of `{js['bundle']}`: every ground-truth object, matched or why not "
+        f"(`python -m benchmarks.bench_failures --bundle {js['bundle']}`)",
         "",
         f"Machine: {js['machine']}. Bundle `{js['bundle']}`; frames `{js['frames_root']}` ({js['frames']} frames, "
         f"{views}; "

@@ -223,10 +223,13 @@ def main(argv: list[str] | None = None) -> int:
     bundle = args.bundle.resolve().relative_to(REPO) if args.bundle.resolve().is_relative_to(REPO) else args.bundle
     # Sections of the shipped network keep the plain title; another network's names it.
     other = "" if args.bundle.resolve() == SHIPPED_BUNDLE else f", network `{bundle}`"
+    # A variant run on its own (to replace its row in a fuller section) names itself.
+    alone = f", {variants[0]} only" if len(variants) == 1 else ""
     lines = [
-        f"## Grasping through reconstructed twins, {len(folders)} {args.set} scenes, trajectory transfer{other} "
+        f"## Grasping through reconstructed twins, {len(folders)} {args.set} scenes, trajectory transfer{other}{alone} "
         f"(`python -m benchmarks.bench_twin_grasp --scenes {len(folders)}"
-        f"{'' if args.set == 'test' else ' --set ' + args.set}{f' --bundle {bundle}' if other else ''}`)",
+        f"{'' if args.set == 'test' else ' --set ' + args.set}{f' --bundle {bundle}' if other else ''}"
+        f"{f' --variants {variants[0]}' if alone else ''}`)",
         "",
         f"Machine: {cpu_model()}, {os.cpu_count()} cores; load average {load0:.2f} / {load1:.2f} before / after. "
         + (f"Scenes: the first {len(folders)} test scenes of `cache/datasets/bench` (test-split models, unseen by the "
