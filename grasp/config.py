@@ -3,8 +3,9 @@
 The one table of benchmark methods (:data:`METHODS`) and the settings an attempt is made
 of: the world (:class:`WorldConfig`), the success test (:class:`SuccessConfig`), the
 candidate search and execution (:class:`ExecutionConfig`), the twin clouds
-(:class:`TwinCloudConfig`), the grasps of reconstructed twins (:class:`TransferConfig`), the observation baseline (:class:`ExploreConfig`), the
-Contact-GraspNet baseline (:class:`CGNConfig`) and their sum, :class:`GraspConfig`
+(:class:`TwinCloudConfig`), the grasps of reconstructed twins (:class:`TransferConfig`),
+the observation baseline (:class:`ExploreConfig`), the Contact-GraspNet baseline
+(:class:`CGNConfig`) and their sum, :class:`GraspConfig`
 (:func:`load_config`; unknown keys are errors naming the file and the key). The sampler,
 the planner and the robot keep their settings beside their code
 (:class:`~grasp.antipodal.AntipodalConfig`, :class:`~grasp.planner.PlannerConfig`,
@@ -383,8 +384,9 @@ class GraspConfig:
     ``world`` (physics, friction, robot, settling), ``planner`` (MPlib), ``antipodal``
     (sampler and cost variant), ``success`` (thesis 2.2.3 thresholds), ``execution``
     (candidate search, closing, hold), ``twin`` (brute-force sampling of twin models,
-    target matching), ``transfer`` (what a reconstructed twin's grasps may be), ``explore`` (the observation baseline and every method's depth
-    noise), ``cgn`` (the Contact-GraspNet baseline). The planner's
+    target matching), ``transfer`` (what a reconstructed twin's grasps may be), ``explore``
+    (the observation baseline and every method's depth noise), ``cgn`` (the
+    Contact-GraspNet baseline). The planner's
     ``time_step`` defaults to the physics step, so that no interpolation is needed.
     """
 
