@@ -26,7 +26,7 @@ Variants:
 * ``planes-ffb6d``: the same baseline on the network's segmentation (each detection's class
   and dense instance points; its pose is not used), the same input as the FFB6D twins.
 
-Attempts are kept under ``cache/twin_grasp/first<N>/<variant>[@<bundle stem>]/`` (a rerun
+Attempts are kept under ``cache/twin_grasp/first<N>/<variant>[@<bundle stem>-<8 hex of its SHA-1>]/`` (a rerun
 resumes; another bundle gets its own folder); writes
 ``benchmarks/results/twin_grasp.md``.
 """
@@ -41,6 +41,7 @@ pin_threads()  # one thread each: before numpy / torch create their pools
 
 import argparse  # noqa: E402
 import functools  # noqa: E402
+import hashlib  # noqa: E402
 import json  # noqa: E402
 import shlex  # noqa: E402
 import subprocess  # noqa: E402
@@ -209,20 +210,25 @@ def main(argv: list[str] | None = None) -> int:
     if not meta.exists():
         meta.symlink_to(scene_dir.parent / "dataset.json")
     config = load_config(args.config)
+    # A network's twins are cached under its file's name and content: a bundle retrained in
+    # place, or another `model.pt`, gets twins of its own.
+    bundle_key = f"{args.bundle.stem}-{hashlib.sha1(args.bundle.read_bytes()).hexdigest()[:8]}" \
+        if any(VARIANTS[v][2] for v in variants) else None
     rows = []
     load0 = os.getloadavg()[0]
     for v in variants:
         # Twins and attempts of a network variant belong to its bundle: another bundle starts afresh.
-        work = root / (f"{v}@{args.bundle.stem}" if VARIANTS[v][2] else v)
+        work = root / (f"{v}@{bundle_key}" if VARIANTS[v][2] else v)
         recon, t_recon = reconstruct(v, frames, args.bundle.resolve(), work / "twins")
         summary = run_benchmark([f / "scene.json" for f in folders], "recon", config, work / "grasp",
                                 twins=work / "twins", progress=True)
         rows.append((v, {**recon, "geometry": twin_geometry(folders, work / "twins")}, summary, t_recon))
     load1 = os.getloadavg()[0]
 
-    bundle = args.bundle.resolve().relative_to(REPO) if args.bundle.resolve().is_relative_to(REPO) else args.bundle
+    resolved = args.bundle.resolve()
+    bundle = resolved.relative_to(REPO) if resolved.is_relative_to(REPO) else args.bundle
     # Sections of the shipped network keep the plain title; another network's names it.
-    other = "" if args.bundle.resolve() == SHIPPED_BUNDLE else f", network `{bundle}`"
+    other = "" if resolved == SHIPPED_BUNDLE else f", network `{bundle}`"
     # A variant run on its own (to replace its row in a fuller section) names itself.
     alone = f", {variants[0]} only" if len(variants) == 1 else ""
     lines = [
