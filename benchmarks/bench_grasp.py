@@ -32,6 +32,7 @@ BENCH_SCENES = Path("cache/datasets/bench")
 
 # thesis Table 2.2 and section 3.2.2, for comparison
 THESIS = ("Thesis (Table 2.2, 3.2.2; its own 50 scenes): simple antipodal baseline 71.25% (clean depth), "
+          "active exploration with antipodal grasping 64.38% (clean), "
           "Contact-GraspNet 74.81% (clean) / 62.60% (noisy), plane-based reconstruction twin 65.01%.")
 
 
@@ -163,7 +164,7 @@ def success_section(args: argparse.Namespace) -> tuple[str, str, dict]:
     stem = Path(args.config).stem
     tag = (("" if stem == "default" else f"{stem}_") + method + (f"_{args.cost}" if args.cost else "")
            + ("_noisy" if args.noisy else "") + (f"_{Path(args.twins).name}" if args.twins else ""))
-    out = Path(args.out) if args.out else cache_dir() / "grasp_runs" / f"{tag}_{config.digest()}"
+    out = Path(args.out) if args.out else cache_dir() / "grasp_runs" / f"{tag}_{config.digest(method)}"
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     summary = run_benchmark(scenes, method, config, out, twins=args.twins, progress=True, limit=args.limit)
@@ -198,12 +199,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenes", default=None, help="scene folder or glob (default: cache/datasets/bench)")
     parser.add_argument("--oracle-attempts", type=int, default=8)
     parser.add_argument("--antipodal-attempts", type=int, default=4)
-    parser.add_argument("--success", choices=("oracle", "recon", "antipodal"), default=None,
+    parser.add_argument("--success", choices=("oracle", "recon", "antipodal", "explore"), default=None,
                         help="run the full benchmark of this method instead of the timing run")
     parser.add_argument("--twins", default=None, help="reconstructed twins (recon)")
     parser.add_argument("--limit", type=int, default=None, help="first N scenes only (--success)")
     parser.add_argument("--cost", choices=("between_fingers", "contact_patch"), default=None)
-    parser.add_argument("--noisy", action="store_true", help="SimKinect depth (antipodal)")
+    parser.add_argument("--noisy", action="store_true", help="SimKinect depth (antipodal, explore)")
     parser.add_argument("--out", default=None, help="attempts folder (--success; default under cache/grasp_runs)")
     parser.add_argument("--no-write", action="store_true", help="print only; do not update the results file")
     args = parser.parse_args(argv)

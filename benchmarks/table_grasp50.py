@@ -5,8 +5,10 @@
 Reads the figures the grasp benchmarks already wrote (nothing is rerun):
 
 * ``grasp_oracle_contact_patch``, ``grasp_antipodal_contact_patch[_noisy]``
-  (``python -m benchmarks.bench_grasp``), ``grasp_cgn[_noisy]`` (``python -m benchmarks.bench_cgn``):
-  single-view methods on the shoulder camera's cloud, every object the target once;
+  and ``grasp_explore_contact_patch[_noisy]`` (``python -m benchmarks.bench_grasp``),
+  ``grasp_cgn[_noisy]`` (``python -m benchmarks.bench_cgn``): the methods that observe the
+  scene (the shoulder camera's view; the antipodal baselines add gripper-camera views),
+  every object the target once;
 * ``twin_grasp_grasp50`` (``python -m benchmarks.bench_twin_grasp --set grasp --scenes 50``):
   the twin methods on the same 50 scenes, rendered from 11 views (top-down, or all fused),
   SimKinect depth, plan in the twin and replay the joint trajectory in the scene; a variant
@@ -31,12 +33,16 @@ RESULTS = Path(__file__).resolve().parent / "results"
 OUT = RESULTS / "grasp_scenes_50.md"
 CATEGORIES = ("bottle", "bowl", "can", "mug")
 
-# (results name, method, input, thesis figure) of the single-view methods
-SINGLE_VIEW = (
+# (results name, method, input, thesis figure) of the methods that observe the scene
+OBSERVING = (
     ("grasp_oracle_contact_patch", "oracle twin (ground-truth scene, trajectory replay)", "ground truth", "-"),
     ("grasp_antipodal_contact_patch", "antipodal sampling on the cloud (2.3)", "clean depth, shoulder view", "71.25 %"),
     ("grasp_antipodal_contact_patch_noisy", "antipodal sampling on the cloud (2.3)", "SimKinect depth, shoulder view",
      "-"),
+    ("grasp_explore_contact_patch", "active exploration + antipodal sampling (2.4)",
+     "clean depth, views by trajectory optimisation", "64.38 %"),
+    ("grasp_explore_contact_patch_noisy", "active exploration + antipodal sampling (2.4)",
+     "SimKinect depth, views by trajectory optimisation", "-"),
     ("grasp_cgn", "Contact-GraspNet, pretrained (2.5)", "clean depth, shoulder view", "74.81 %"),
     ("grasp_cgn_noisy", "Contact-GraspNet, pretrained (2.5)", "SimKinect depth, shoulder view", "62.60 %"),
 )
@@ -68,7 +74,7 @@ def _bench_grasp_row(results: Path, name: str) -> dict | None:
 def collect(results: Path = RESULTS) -> tuple[list[dict], list[str]]:
     """(rows, names of the results that are missing) from the sections in ``results``."""
     rows, missing = [], []
-    for name, method, inp, thesis in SINGLE_VIEW:
+    for name, method, inp, thesis in OBSERVING:
         figures = _bench_grasp_row(results, name)
         if figures is None:
             missing.append(name)

@@ -4,7 +4,8 @@ Subcommands:
   assets     prepare the cleaned Panda URDF, convex collision meshes and SRDF under the
              cache folder (idempotent; ``scripts/setup.sh`` runs it)
   benchmark  grasp every object of every scene once with a method (oracle, recon,
-             antipodal, cgn); resumable, writes attempts.jsonl, summary.md and summary.json
+             antipodal, cgn, explore); resumable, writes attempts.jsonl, summary.md and
+             summary.json
 """
 
 from __future__ import annotations

@@ -137,10 +137,14 @@ def run_attempt(spec: SceneSpec, target_id: int, method: str, config: GraspConfi
             from grasp.baselines.antipodal_explore import run_antipodal
 
             result = run_antipodal(spec, db, target_id, config, assets)
-        else:
+        elif method == "cgn":
             from grasp.baselines.cgn.method import run_cgn
 
             result = run_cgn(spec, db, target_id, config, assets)
+        else:
+            from grasp.baselines.active_explore import run_explore
+
+            result = run_explore(spec, db, target_id, config, assets)
         outcome, commands = result.outcome, result.commands
     except Exception as e:  # a crash of one attempt must not end the benchmark
         obj = next((o for o in spec.objects if o.instance_id == target_id), None)

@@ -5,7 +5,7 @@ of: the world (:class:`WorldConfig`), the success test (:class:`SuccessConfig`),
 candidate search and execution (:class:`ExecutionConfig`), the twin clouds
 (:class:`TwinCloudConfig`), the grasps of reconstructed twins (:class:`TransferConfig`),
 the observation baseline (:class:`ExploreConfig`), the Contact-GraspNet baseline
-(:class:`CGNConfig`) and their sum, :class:`GraspConfig`
+(:class:`CGNConfig`), the active-exploration baseline (:class:`ActiveExploreConfig`) and their sum, :class:`GraspConfig`
 (:func:`load_config`; unknown keys are errors naming the file and the key). The sampler,
 the planner and the robot keep their settings beside their code
 (:class:`~grasp.antipodal.AntipodalConfig`, :class:`~grasp.planner.PlannerConfig`,
@@ -30,19 +30,23 @@ from typing import Any
 from data.physics import PhysicsConfig
 from data.typed_config import from_dict, read_yaml
 from grasp.antipodal import COST_VARIANTS, AntipodalConfig
+from grasp.baselines.frontiers import FrontierConfig
+from grasp.baselines.view_optimizer import ViewOptimizerConfig
 from grasp.planner import PlannerConfig
 from grasp.robot import FINGER_MAX, RobotConfig
 
-METHODS: tuple[str, ...] = ("oracle", "recon", "antipodal", "cgn")
+METHODS: tuple[str, ...] = ("oracle", "recon", "antipodal", "cgn", "explore")
 """The benchmark's grasping methods: plan in the true scene (``oracle``), in a reconstructed
 twin and transfer (``recon``, :mod:`grasp.transfer`), or observe and grasp without a twin:
-antipodal grasps on fused views (``antipodal``, :mod:`grasp.baselines.antipodal_explore`)
-or Contact-GraspNet's on one view (``cgn``, :mod:`grasp.baselines.cgn.method`)."""
+antipodal grasps on fused views (``antipodal``, :mod:`grasp.baselines.antipodal_explore`),
+Contact-GraspNet's on one view (``cgn``, :mod:`grasp.baselines.cgn.method`), or antipodal
+grasps after views chosen by trajectory optimisation (``explore``,
+:mod:`grasp.baselines.active_explore`)."""
 
-NOISY_METHODS: tuple[str, ...] = ("antipodal", "cgn")
+NOISY_METHODS: tuple[str, ...] = ("antipodal", "cgn", "explore")
 """The methods that observe the scene with a camera, and so take SimKinect depth (``--noisy``)."""
 
-LATE_SECTIONS: dict[str, str] = {"cgn": "cgn", "transfer": "recon"}
+LATE_SECTIONS: dict[str, str] = {"cgn": "cgn", "transfer": "recon", "active": "explore"}
 """:class:`GraspConfig` sections added after benchmark runs were cached, and the method that
 reads each: :meth:`GraspConfig.digest` leaves a section out while it holds its defaults,
 except for its own method."""
@@ -312,6 +316,56 @@ class ExploreConfig:
             raise ValueError("ExploreConfig.view_rolls_deg needs at least one roll")
 
 
+# ============================================================================ the active-exploration baseline
+
+
+@dataclass(frozen=True)
+class ActiveExploreConfig:
+    """The active-exploration baseline (thesis 2.4 after [KSP+15],
+    :mod:`grasp.baselines.active_explore`); its cameras, depth noise and heuristic view
+    distance and elevation are ``explore``'s.
+
+    * The map: a TSDF cube of ``map_length`` (m) with ``map_resolution`` voxels a side,
+      centred on the target's first observed centre, its floor two voxels under the table
+      top; ``sdf_trunc`` (m) the truncation distance.
+    * ``frontier`` (:class:`~grasp.baselines.frontiers.FrontierConfig`) and ``optimizer``
+      (:class:`~grasp.baselines.view_optimizer.ViewOptimizerConfig`): frontier detection
+      and the view trajectory optimisation over a horizon.
+    * ``max_rounds``: frontier detection, optimisation and the horizon's execution are
+      repeated at most this often.
+    * Exploration stops once the antipodal sampler's best target candidate costs at most
+      ``grasp_cost_threshold`` (the ``antipodal.cost`` variant: ``-sum (n . y)^2``, lower is
+      better; -15 is fifteen contact points with normals along the closing axis, about a
+      2 x 2 cm patch under each pad at the sampler's 5 mm voxels), when no occluded region
+      is left near the target, or when an optimised
+      horizon moves no joint by more than ``min_motion_rad`` (the thesis's zero vector).
+    * ``min_camera_range``: the nearest depth (m) the camera model counts as seen.
+    * ``return_home``: after exploring, move back to the home pose before planning the
+      grasp (beyond the thesis: its most frequent failure was grasp planning from the
+      near-singular poses exploration ended in).
+    """
+
+    map_length: float = 0.64
+    map_resolution: int = 80
+    sdf_trunc: float = 0.024
+    frontier: FrontierConfig = FrontierConfig()
+    optimizer: ViewOptimizerConfig = ViewOptimizerConfig()
+    max_rounds: int = 3
+    grasp_cost_threshold: float = -15.0
+    min_motion_rad: float = 0.05
+    min_camera_range: float = 0.1
+    return_home: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("map_length", "sdf_trunc", "min_motion_rad", "min_camera_range"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"ActiveExploreConfig.{name} must be positive, got {getattr(self, name)!r}")
+        if self.map_resolution < 8:
+            raise ValueError(f"ActiveExploreConfig.map_resolution must be >= 8, got {self.map_resolution}")
+        if self.max_rounds < 0:
+            raise ValueError(f"ActiveExploreConfig.max_rounds must be >= 0, got {self.max_rounds}")
+
+
 # ============================================================================ the Contact-GraspNet baseline
 
 
@@ -386,7 +440,7 @@ class GraspConfig:
     (candidate search, closing, hold), ``twin`` (brute-force sampling of twin models,
     target matching), ``transfer`` (what a reconstructed twin's grasps may be), ``explore``
     (the observation baseline and every method's depth noise), ``cgn`` (the
-    Contact-GraspNet baseline). The planner's
+    Contact-GraspNet baseline), ``active`` (the active-exploration baseline). The planner's
     ``time_step`` defaults to the physics step, so that no interpolation is needed.
     """
 
@@ -399,6 +453,7 @@ class GraspConfig:
     transfer: TransferConfig = TransferConfig()
     explore: ExploreConfig = ExploreConfig()
     cgn: CGNConfig = CGNConfig()
+    active: ActiveExploreConfig = ActiveExploreConfig()
 
     def __post_init__(self) -> None:
         if self.execution.hold_s < self.success.velocity_window_s:

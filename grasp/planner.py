@@ -217,6 +217,10 @@ class GraspPlanner:
         self.model.compute_forward_kinematics(q)
         return self.base_pose @ pose_from_mplib(self.model.get_link_pose(self.planner.link_name_2_idx[name]))
 
+    def arm_joint_limits(self) -> np.ndarray:
+        """(7, 2) lower and upper limits (rad) of the arm joints."""
+        return np.asarray(self.planner.joint_limits, dtype=np.float64)[self._arm_idx]
+
     def _full_qpos(self, qpos: np.ndarray) -> np.ndarray:
         q = np.asarray(qpos, dtype=np.float64).reshape(-1)
         if q.shape != (self._n_joints,) or not np.all(np.isfinite(q)):

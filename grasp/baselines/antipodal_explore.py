@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import time
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -47,6 +48,10 @@ if TYPE_CHECKING:
 
 EXPLORE_CLOUD = "observed"
 """Planner cloud name of everything observed, while exploring."""
+
+
+DepthSink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+"""Receives a capture's (H, W) depth (m), its (3, 3) ``K`` and (4, 4) ``T_world_cv``."""
 
 
 @dataclass
@@ -75,9 +80,10 @@ class ObservationFuser:
         self._rng_key = rng_key
         self.observations: list[Observation] = []
 
-    def capture(self, camera: str) -> Observation:
+    def capture(self, camera: str, depth_sink: DepthSink | None = None) -> Observation:
         """Capture with ``camera`` ("shoulder" or "gripper"), keep one point per
-        ``thin_voxel`` cube of the valid, non-robot pixels."""
+        ``thin_voxel`` cube of the valid, non-robot pixels; ``depth_sink`` also receives the
+        depth image (m, robot and invalid pixels 0), its ``K`` and ``T_world_cv``."""
         cam = self.world.robot.cameras[camera]
         depth, entity_ids = depth_and_segmentation(cam)
         K, T = cam.K, cam.pose
@@ -91,6 +97,8 @@ class ObservationFuser:
         valid = (depth > 0) & (depth < self.cfg.max_depth) & ~self._robot[ids]
         from data.conventions import backproject
 
+        if depth_sink is not None:
+            depth_sink(np.where(valid, depth, 0.0).astype(np.float32), K, T)
         pts = backproject(depth, K)[valid].astype(np.float64)
         pts = pts @ T[:3, :3].T + T[:3, 3]
         labels = np.where(known[valid], self._labels[ids[valid]], -1)
@@ -175,16 +183,19 @@ def view_poses(centre: np.ndarray, base_xy: np.ndarray, cfg: ExploreConfig) -> l
     return poses
 
 
-def _rolled(T_world_cv: np.ndarray, roll_deg: float) -> np.ndarray:
+def rolled(T_world_cv: np.ndarray, roll_deg: float) -> np.ndarray:
+    """``T_world_cv`` (4, 4) rolled by ``roll_deg`` about its optical axis."""
     T = T_world_cv.copy()
     T[:3, :3] = T[:3, :3] @ rot_z(math.radians(roll_deg))  # about the optical axis (cv z)
     return T
 
 
-def _move_camera_to(world: GraspWorld, planner: GraspPlanner, executor: Executor, T_world_cv: np.ndarray,
-                    rolls: tuple[float, ...]) -> bool:
+def move_camera_to(world: GraspWorld, planner: GraspPlanner, executor: Executor, T_world_cv: np.ndarray,
+                   rolls: tuple[float, ...]) -> bool:
+    """Plan and follow a motion that puts the gripper camera at ``T_world_cv``, trying each
+    roll (deg) about the optical axis in turn; whether one was reached."""
     for roll in rolls:
-        traj = planner.plan_to_pose(tcp_pose_for_camera(world, _rolled(T_world_cv, roll)), world.robot.get_qpos())
+        traj = planner.plan_to_pose(tcp_pose_for_camera(world, rolled(T_world_cv, roll)), world.robot.get_qpos())
         if traj.ok:
             executor.follow(traj)
             executor.hold(0.1)  # let the arm come to rest before capturing
@@ -207,7 +218,7 @@ def explore(world: GraspWorld, planner: GraspPlanner, executor: Executor, target
         eye = np.asarray(cfg.survey_eye, dtype=np.float64)
         T = look_at_opencv(eye, eye - np.array([0.0, 0.0, 1.0]))
         executor.phase("survey")
-        if _move_camera_to(world, planner, executor, T, cfg.view_rolls_deg):
+        if move_camera_to(world, planner, executor, T, cfg.view_rolls_deg):
             fuser.capture("gripper")
         centre = fuser.target_centre(target_id)
         if centre is None:
@@ -217,7 +228,7 @@ def explore(world: GraspWorld, planner: GraspPlanner, executor: Executor, target
         p = fuser.obstacle_points(voxel)
         if len(p):
             planner.set_point_cloud(p, name=EXPLORE_CLOUD)
-        if _move_camera_to(world, planner, executor, T, cfg.view_rolls_deg):
+        if move_camera_to(world, planner, executor, T, cfg.view_rolls_deg):
             stats["views_planned"] += 1
             fuser.capture("gripper")
             centre = fuser.target_centre(target_id)

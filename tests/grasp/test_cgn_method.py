@@ -20,9 +20,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _digest_without_cgn(cfg: GraspConfig) -> str:
-    """The digest as it was computed before the cgn (and the later transfer) section existed."""
+    """The digest as it was computed before the cgn (and the later transfer and active) sections existed."""
     d = dataclasses.asdict(cfg)
-    del d["cgn"], d["transfer"]
+    del d["cgn"], d["transfer"], d["active"]
     return hashlib.sha1(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
@@ -40,7 +40,7 @@ def test_the_cgn_section_at_its_defaults_leaves_every_earlier_digest_unchanged(n
 
 
 def test_cgn_config_checks_its_values():
-    assert "cgn" in METHODS and set(NOISY_METHODS) == {"antipodal", "cgn"}
+    assert "cgn" in METHODS and set(NOISY_METHODS) == {"antipodal", "cgn", "explore"}
     with pytest.raises(ValueError, match="input_frame"):
         CGNConfig(input_frame="robot")
     with pytest.raises(ValueError, match="num_points"):
