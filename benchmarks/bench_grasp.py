@@ -151,6 +151,29 @@ def timing_section(args: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
+def exploration_lines(outcomes: list[dict]) -> list[str]:
+    """What the active-exploration baseline did (its ``extra["active"]`` records), or nothing."""
+    active = [o for o in outcomes if "active" in o.get("extra", {})]
+    if not active:
+        return []
+    moved = [o for o in active if o["extra"]["active"]["steps"]]
+    stops: dict[str, list[int]] = {}
+    for o in active:
+        n = stops.setdefault(o["extra"]["active"]["stop"] or "?", [0, 0])
+        n[0] += 1
+        n[1] += int(o["success"])
+    steps = sum(o["extra"]["active"]["steps"] for o in active)
+    refused = sum(o["extra"]["active"]["steps_refused"] for o in active)
+    text = (f"Exploration: {len(moved)} of {len(active)} attempts moved the arm ({steps} steps, {refused} refused "
+            f"as colliding; {sum(o['success'] for o in moved)} of them succeeded")
+    if moved:
+        text += (f"; {statistics.fmean(o['extra']['active']['optimise_s'] for o in moved):.1f} s of optimisation and "
+                 f"{statistics.fmean(o['wall_s'] for o in moved):.1f} s in all per attempt that moved")
+    text += "). Why exploring stopped (attempts, successes): " + ", ".join(
+        f"{k} {v[0]} ({v[1]})" for k, v in sorted(stops.items(), key=lambda kv: -kv[1][0])) + "."
+    return ["", text]
+
+
 def success_section(args: argparse.Namespace) -> tuple[str, str, dict]:
     """(result tag, Markdown section, figures: ``success_rate`` in percent, ``attempts``,
     ``by_category``, ``failures``, seconds per attempt) of one method's full benchmark."""
@@ -170,19 +193,20 @@ def success_section(args: argparse.Namespace) -> tuple[str, str, dict]:
     summary = run_benchmark(scenes, method, config, out, twins=args.twins, progress=True, limit=args.limit)
     elapsed = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
-    failures = [r["outcome"] for r in read_attempts(out / "attempts.jsonl")
-                if r["variant"] == summary.variant and not r["outcome"]["success"]]
+    outcomes = [r["outcome"] for r in read_attempts(out / "attempts.jsonl") if r["variant"] == summary.variant]
+    failures = [o for o in outcomes if not o["success"]]
     lines = [summary.to_markdown().rstrip(), "", machine_line(load0, load1),
              f"Scenes: {scenes}; config {args.config}" + (f", cost {args.cost}" if args.cost else "")
              + (", SimKinect depth" if args.noisy else "") + f"; attempts in {out}; this call ran {elapsed:.0f} s.",
-             "", THESIS, "", "Failures:", "", "| scene | target | category | reason | what |",
+             *exploration_lines(outcomes), "", THESIS, "", "Failures:", "", "| scene | target | category | reason | what |",
              "| --- | ---: | --- | --- | --- |"]
     for o in failures:
         what = o["message"].split(" ({")[0].replace("|", "/")[:140]
         lines.append(f"| {o['scene_id']} | {o['target_id']} | {o['category']} | {o['reason']} | {what} |")
     figures = {
         "method": method, "cost": config.antipodal.cost, "noisy": bool(args.noisy), "scenes": summary.n_scenes,
-        "attempts": summary.n_attempts, "success_rate": round(100 * summary.n_success / max(summary.n_attempts, 1), 2),
+        "attempts": summary.n_attempts, "successes": summary.n_success,
+        "success_rate": round(100 * summary.n_success / max(summary.n_attempts, 1), 2),
         "by_category": {c: {"attempts": int(v["attempts"]), "success_rate": round(100 * v["rate"], 2)}
                         for c, v in summary.per_category.items()},
         "failures": dict(summary.reasons), "seconds_per_attempt": {"mean": round(summary.mean_s, 2),

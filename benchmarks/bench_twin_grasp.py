@@ -245,8 +245,9 @@ def main(argv: list[str] | None = None) -> int:
            "train-split ones, and matching knows only those)")
         + ", top-down view unless the row says otherwise, SimKinect depth, open-set matching (train-split models only); grasp config "
         f"`{Path(args.config).relative_to(REPO) if Path(args.config).is_relative_to(REPO) else args.config}`. "
-        f"Network: `{bundle}`. "
-        "Every object is the target once; plan and execute in the twin, then replay the joint trajectory in "
+        + (f"Network: `{bundle}` (cache key `{bundle_key}`: its name and the first 8 hex digits of its SHA-1). "
+           if bundle_key else "")
+        + "Every object is the target once; plan and execute in the twin, then replay the joint trajectory in "
         "the original scene; success is judged there.",
         "",
         "| twin | objects kept apart (mm; pairs closer than pushed) | unstable twins | scene CD mean (mm) | attempts | success "

@@ -36,9 +36,10 @@ CATEGORIES = ("bottle", "bowl", "can", "mug")
 # (results name, method, input, thesis figure) of the methods that observe the scene
 OBSERVING = (
     ("grasp_oracle_contact_patch", "oracle twin (ground-truth scene, trajectory replay)", "ground truth", "-"),
-    ("grasp_antipodal_contact_patch", "antipodal sampling on the cloud (2.3)", "clean depth, shoulder view", "71.25 %"),
-    ("grasp_antipodal_contact_patch_noisy", "antipodal sampling on the cloud (2.3)", "SimKinect depth, shoulder view",
-     "-"),
+    ("grasp_antipodal_contact_patch", "antipodal sampling on the cloud (2.3)",
+     "clean depth, shoulder + 3 gripper views", "71.25 %"),
+    ("grasp_antipodal_contact_patch_noisy", "antipodal sampling on the cloud (2.3)",
+     "SimKinect depth, shoulder + 3 gripper views", "-"),
     ("grasp_explore_contact_patch", "active exploration + antipodal sampling (2.4)",
      "clean depth, views by trajectory optimisation", "64.38 %"),
     ("grasp_explore_contact_patch_noisy", "active exploration + antipodal sampling (2.4)",
@@ -59,8 +60,9 @@ def _bench_grasp_row(results: Path, name: str) -> dict | None:
     if not js.is_file() or not md.is_file():
         return None
     data = json.loads(js.read_text())
-    if "success_rate" in data:  # bench_cgn's figures
-        return {"attempts": data["attempts"], "success_rate": data["success_rate"],
+    if "success_rate" in data:  # bench_cgn's figures, and bench_grasp's since it writes them
+        rate = 100 * data["successes"] / data["attempts"] if "successes" in data else data["success_rate"]
+        return {"attempts": data["attempts"], "success_rate": rate,
                 "per_category": {c: v["success_rate"] for c, v in data["by_category"].items()},
                 "seconds_per_attempt": data["seconds_per_attempt"]["mean"]}
     table = next(t for t in data["tables"] if t["columns"][:2] == ["category", "attempts"])
@@ -110,8 +112,10 @@ def main(argv: list[str] | None = None) -> int:
         "## Every grasp method on the 50 grasp scenes (`python -m benchmarks.table_grasp50`)",
         "",
         "The same 50 scenes (`configs/data/bench.yaml`, set `grasp`: procedural models of both splits), every "
-        "object the target once, success judged by the same criteria (thesis 2.2.3). Single-view methods see the "
-        "shoulder camera; twin methods reconstruct from the scenes rendered from 11 views "
+        "object the target once, success judged by the same criteria (thesis 2.2.3). Contact-GraspNet sees the "
+        "shoulder camera only; the simple antipodal baseline adds three gripper-camera views around the target, "
+        "active exploration the gripper camera at home and the views its optimiser chooses; twin methods "
+        "reconstruct from the scenes rendered from 11 views "
         "(`configs/data/bench_grasp_views.yaml`), plan in the twin and replay the joint trajectory in the scene. "
         "Figures are read from each method's own section in this file (its command and machine are there; "
         "`section` names its results file); seconds per attempt are wall seconds on the machine each ran on.",
