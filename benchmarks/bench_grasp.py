@@ -188,6 +188,7 @@ def success_section(args: argparse.Namespace) -> tuple[str, str, dict]:
     tag = (("" if stem == "default" else f"{stem}_") + method + (f"_{args.cost}" if args.cost else "")
            + ("_noisy" if args.noisy else "") + (f"_{Path(args.twins).name}" if args.twins else ""))
     out = Path(args.out) if args.out else cache_dir() / "grasp_runs" / f"{tag}_{config.digest(method)}"
+    before = len(read_attempts(out / "attempts.jsonl")) if (out / "attempts.jsonl").is_file() else 0
     load0 = os.getloadavg()[0]
     t0 = time.perf_counter()
     summary = run_benchmark(scenes, method, config, out, twins=args.twins, progress=True, limit=args.limit)
@@ -197,7 +198,10 @@ def success_section(args: argparse.Namespace) -> tuple[str, str, dict]:
     failures = [o for o in outcomes if not o["success"]]
     lines = [summary.to_markdown().rstrip(), "", machine_line(load0, load1),
              f"Scenes: {scenes}; config {args.config}" + (f", cost {args.cost}" if args.cost else "")
-             + (", SimKinect depth" if args.noisy else "") + f"; attempts in {out}; this call ran {elapsed:.0f} s.",
+             + (", SimKinect depth" if args.noisy else "") + f"; attempts in {out}; this call ran {elapsed:.0f} s"
+             + (" and made no new attempt (all were cached: the load average above is this call's, the seconds "
+                "per attempt are those of the runs that made them)." if len(read_attempts(out / "attempts.jsonl"))
+                == before else "."),
              *exploration_lines(outcomes), "", THESIS, "", "Failures:", "", "| scene | target | category | reason | what |",
              "| --- | ---: | --- | --- | --- |"]
     for o in failures:
