@@ -205,9 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     ]
     if args.ckpt is not None:
         lines += ["", f"The weights are the step-{steps} checkpoint `{args.ckpt}` of the longer run in `{out}`, "
-                  "whose config differs from this one only in its budget, epochs, paths and that step checkpoint "
-                  "(`tests/posenet/test_cli.py::test_shipped_config_is_the_tiny_run_continued`): same seed, data "
-                  f"order and schedule, so its state at step {steps} is this preset's end state; the wall time is "
+                  "whose config differs from this one only in its budget, epochs, paths and step checkpoints "
+                  "(for the tiny preset and the shipped run: "
+                  "`tests/posenet/test_cli.py::test_shipped_config_is_the_tiny_run_continued`): same seed, data "
+                  f"order and schedule, so its state at step {steps} is this config's end state; the wall time is "
                   "the longer run's up to that checkpoint."]
     if fps_line:
         lines += ["", fps_line]

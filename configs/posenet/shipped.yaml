@@ -1,12 +1,11 @@
 # FFB6D-8OBB, the shipped model (models/ffb6d_8obb_tabletop.pt): the tiny network
 # (FFB6DConfig.tiny()) and every setting of configs/posenet/tiny.yaml, with the 2-hour budget
-# instead of 30 minutes, so that its 2 epochs (1240 optimiser steps, two CyclicLR cycles) always
-# finish: on the 2-core machine of the published run they took about 45 minutes, more than the
-# tiny preset's 30 (models/ffb6d_8obb_tabletop.md). 2 epochs are what that working session fitted
-# beside generating the data and evaluating; a longer run raises max_epochs (each epoch is one
-# more cycle ending at the low rate, since the schedule does not depend on max_epochs; 4 epochs
-# would take about 1.6 h there). Its first 1240 steps are the tiny preset's whole run (same seed,
-# data order, schedule): the step checkpoint at step 1240 is the tiny result.
+# instead of 30 minutes and 10 epochs instead of 2 (6200 optimiser steps, ten CyclicLR cycles,
+# each ending at the low rate; the schedule does not depend on max_epochs). On the 2-core AMD
+# EPYC of the published run the 10 epochs took 115 minutes beside other jobs (1.0 steps/s; alone
+# it runs 1.3-1.44 steps/s); a machine below about 0.9 steps/s stops at max_time inside a
+# cycle, so check the step count in the result (models/ffb6d_8obb_tabletop.md). Its first 1240 steps are the tiny preset's whole run
+# (same seed, data order, schedule): the step checkpoint at step 1240 is the tiny end state.
 #   python -m data generate --config configs/data/bench.yaml --out cache/datasets/bench --workers 2
 #   python -m benchmarks.train_tiny --config configs/posenet/shipped.yaml --name shipped \
 #       --export models/ffb6d_8obb_tabletop.pt
@@ -20,7 +19,7 @@ trainer:
   devices: 1
   precision: 32-true
   max_time: "00:02:00:00"   # DD:HH:MM:SS; a final validation and last.ckpt follow the stop
-  max_epochs: 2              # 2 x 620 steps; every epoch ends a cycle, at the low rate
+  max_epochs: 10             # 10 x 620 steps; every epoch ends a cycle, at the low rate
   check_val_every_n_epoch: 1
   limit_val_batches: 40      # 40 x 4 = 160 of the 330 test frames per epoch (all of them in `test`/`predict`)
   num_sanity_val_steps: 0

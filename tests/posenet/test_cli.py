@@ -172,7 +172,7 @@ def test_shipped_config_is_the_tiny_run_continued():
         return cfg
 
     assert paths_free(shipped) == paths_free(tiny)
-    assert shipped["trainer"]["max_time"] == "00:02:00:00" and shipped["trainer"]["max_epochs"] == 2
+    assert shipped["trainer"]["max_time"] == "00:02:00:00" and shipped["trainer"]["max_epochs"] == 10
     steps_per_epoch = 2480 // tiny["data"]["batch_size"]
     tiny_steps = tiny["trainer"]["max_epochs"] * steps_per_epoch
     assert tiny_steps % (2 * tiny["model"]["cycle_step_size"]) == 0  # both end a cycle, at a low rate
