@@ -96,10 +96,9 @@ SECTIONS: tuple[Section, ...] = (
     Section("grasp_antipodal_between_fingers", "benchmarks.bench_grasp",
             ("--success", "antipodal", "--cost", "between_fingers", "--limit", "20"), long=True),
     # Active exploration with antipodal grasping (thesis 2.4, [KSP+15]), clean and SimKinect depth.
-    Section("grasp_explore_contact_patch", "benchmarks.bench_grasp",
-            ("--success", "explore", "--cost", "contact_patch"), long=True),
-    Section("grasp_explore_contact_patch_noisy", "benchmarks.bench_grasp",
-            ("--success", "explore", "--cost", "contact_patch", "--noisy"), long=True),
+    # (the sampler's default cost, contact_patch: results grasp_explore[_noisy].json)
+    Section("grasp_explore", "benchmarks.bench_grasp", ("--success", "explore"), long=True),
+    Section("grasp_explore_noisy", "benchmarks.bench_grasp", ("--success", "explore", "--noisy"), long=True),
     # Contact-GraspNet with the pretrained weights (thesis Table 2.2), clean and SimKinect depth.
     Section("grasp_cgn", "benchmarks.bench_cgn", ("--only", "clean"), long=True),
     Section("grasp_cgn_noisy", "benchmarks.bench_cgn", ("--only", "noisy"), long=True),

@@ -5,7 +5,7 @@
 Reads the figures the grasp benchmarks already wrote (nothing is rerun):
 
 * ``grasp_oracle_contact_patch``, ``grasp_antipodal_contact_patch[_noisy]``
-  and ``grasp_explore_contact_patch[_noisy]`` (``python -m benchmarks.bench_grasp``),
+  and ``grasp_explore[_noisy]`` (``python -m benchmarks.bench_grasp``),
   ``grasp_cgn[_noisy]`` (``python -m benchmarks.bench_cgn``): the methods that observe the
   scene (the shoulder camera's view; the antipodal baselines add gripper-camera views),
   every object the target once;
@@ -40,9 +40,9 @@ OBSERVING = (
      "clean depth, shoulder + 3 gripper views", "71.25 %"),
     ("grasp_antipodal_contact_patch_noisy", "antipodal sampling on the cloud (2.3)",
      "SimKinect depth, shoulder + 3 gripper views", "-"),
-    ("grasp_explore_contact_patch", "active exploration + antipodal sampling (2.4)",
+    ("grasp_explore", "active exploration + antipodal sampling (2.4)",
      "clean depth, views by trajectory optimisation", "64.38 %"),
-    ("grasp_explore_contact_patch_noisy", "active exploration + antipodal sampling (2.4)",
+    ("grasp_explore_noisy", "active exploration + antipodal sampling (2.4)",
      "SimKinect depth, views by trajectory optimisation", "-"),
     ("grasp_cgn", "Contact-GraspNet, pretrained (2.5)", "clean depth, shoulder view", "74.81 %"),
     ("grasp_cgn_noisy", "Contact-GraspNet, pretrained (2.5)", "SimKinect depth, shoulder view", "62.60 %"),

@@ -22,7 +22,7 @@ def test_rows_come_from_each_methods_figures_and_missing_ones_are_named(tmp_path
     rows, missing = collect(tmp_path)
     by_source = {r["source"]: r for r in rows}
     assert set(missing) == {"grasp_oracle_contact_patch", "grasp_antipodal_contact_patch_noisy", "grasp_cgn_noisy",
-                            "grasp_explore_contact_patch", "grasp_explore_contact_patch_noisy"}
+                            "grasp_explore", "grasp_explore_noisy"}
     a = by_source["grasp_antipodal_contact_patch"]
     assert (a["attempts"], a["success_rate"], a["per_category"], a["seconds_per_attempt"]) == (
         10, 90.0, {"bottle": 75.0, "mug": 100.0}, 5.5)
