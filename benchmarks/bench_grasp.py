@@ -202,8 +202,8 @@ def success_section(args: argparse.Namespace) -> tuple[str, str, dict]:
              + (" and made no new attempt (all were cached: the load average above is this call's, the seconds "
                 "per attempt are those of the runs that made them)." if len(read_attempts(out / "attempts.jsonl"))
                 == before else "."),
-             *exploration_lines(outcomes), "", THESIS, "", "Failures:", "", "| scene | target | category | reason | what |",
-             "| --- | ---: | --- | --- | --- |"]
+             *exploration_lines(outcomes), "", THESIS, "", "Failures:", "",
+             "| scene | target | category | reason | what |", "| --- | ---: | --- | --- | --- |"]
     for o in failures:
         what = o["message"].split(" ({")[0].replace("|", "/")[:140]
         lines.append(f"| {o['scene_id']} | {o['target_id']} | {o['category']} | {o['reason']} | {what} |")

@@ -5,8 +5,9 @@ of: the world (:class:`WorldConfig`), the success test (:class:`SuccessConfig`),
 candidate search and execution (:class:`ExecutionConfig`), the twin clouds
 (:class:`TwinCloudConfig`), the grasps of reconstructed twins (:class:`TransferConfig`),
 the observation baseline (:class:`ExploreConfig`), the Contact-GraspNet baseline
-(:class:`CGNConfig`), the active-exploration baseline (:class:`ActiveExploreConfig`) and their sum, :class:`GraspConfig`
-(:func:`load_config`; unknown keys are errors naming the file and the key). The sampler,
+(:class:`CGNConfig`), the active-exploration baseline (:class:`ActiveExploreConfig`) and
+their sum, :class:`GraspConfig` (:func:`load_config`; unknown keys are errors naming the
+file and the key). The sampler,
 the planner and the robot keep their settings beside their code
 (:class:`~grasp.antipodal.AntipodalConfig`, :class:`~grasp.planner.PlannerConfig`,
 :class:`~grasp.robot.RobotConfig`): those modules import nothing of the attempt.

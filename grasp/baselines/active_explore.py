@@ -19,10 +19,14 @@ Stages of an attempt:
    exploration move that would collide is not made (the thesis's optimiser checked no
    collisions); the round then ends early. The whole horizon is executed before the
    frontiers are detected again (not only its first step, as a receding horizon would):
-   each detection and optimisation costs about as much as a capture.
-3. **Grasp** as the simple baseline does (:func:`grasp.executor.grasp_in_world`): the
-   antipodal sampler on the fused cloud (not on the TSDF's surface, which doubles thin
-   walls seen from both sides: thesis Figure 2.10), plan, approach, close, lift, hold.
+   a detection and optimisation takes seconds (7.6 s per attempt that moved, on the 50
+   grasp scenes), several captures' worth.
+3. **Grasp** as the simple baseline does (:func:`grasp.executor.grasp_in_world`), after
+   moving back to the home pose when the arm explored (``active.return_home``; beyond the
+   thesis, whose most frequent failure was grasp planning from the near-singular poses
+   exploration ended in): the antipodal sampler on the fused cloud (not on the TSDF's
+   surface, which doubles thin walls seen from both sides: thesis Figure 2.10), plan,
+   approach, close, lift, hold.
 
 Everything the robot is commanded is in the attempt's
 :class:`~grasp.joint_commands.JointTrajectory`; ``outcome.extra["active"]`` records the
