@@ -2,10 +2,11 @@
 # (FFB6DConfig.tiny()) and every setting of configs/posenet/tiny.yaml, with the 2-hour budget
 # instead of 30 minutes and 10 epochs instead of 2 (6200 optimiser steps, ten CyclicLR cycles,
 # each ending at the low rate; the schedule does not depend on max_epochs). On the 2-core AMD
-# EPYC of the published run the 10 epochs took 115 minutes beside other jobs (1.0 steps/s; alone
-# it runs 1.3-1.44 steps/s); a machine below about 0.9 steps/s stops at max_time inside a
-# cycle, so check the step count in the result (models/ffb6d_8obb_tabletop.md). Its first 1240 steps are the tiny preset's whole run
-# (same seed, data order, schedule): the step checkpoint at step 1240 is the tiny end state.
+# EPYC of the published run the 10 epochs took 115 minutes beside other jobs (1.0 steps/s;
+# alone it runs 1.3-1.44 steps/s); a machine below about 0.9 steps/s stops at max_time inside
+# a cycle, so check the step count in the result (models/ffb6d_8obb_tabletop.md). Its first
+# 1240 steps are the tiny preset's whole run (same seed, data order, schedule): the step
+# checkpoint at step 1240 is the tiny end state.
 #   python -m data generate --config configs/data/bench.yaml --out cache/datasets/bench --workers 2
 #   python -m benchmarks.train_tiny --config configs/posenet/shipped.yaml --name shipped \
 #       --export models/ffb6d_8obb_tabletop.pt
