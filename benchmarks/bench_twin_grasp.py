@@ -317,7 +317,7 @@ def figures(rows: list, n_scenes: int, bundle: str, machine: str, load: tuple[fl
             "twin": v, "label": VARIANTS[v][0], "network": bundle if VARIANTS[v][2] else None,
             "segmentation": "network" if VARIANTS[v][2] else "ground truth",
             "scenes": n_scenes, "scene_set": scene_set, "views": "all" if "all" in args else "top-down", "depth": "SimKinect",
-            "attempts": s.n_attempts, "success_rate": round(100 * s.success_rate, 2),
+            "attempts": s.n_attempts, "successes": s.n_success, "success_rate": round(100 * s.success_rate, 2),
             "failures": dict(s.reasons),
             "per_category": {c: round(100 * d["rate"], 2) for c, d in s.per_category.items()},
             "scene_cd_mean_mm": recon.get("scene_chamfer_mm_mean"),

@@ -125,6 +125,7 @@ THESIS_INDEX = [
     ("3.3.6 twin grasp success (46.36 %), 3.2.2 plane-based twin (65.01 %)", "Grasping through reconstructed twins"),
     ("3.3.6 reconstruction: scene Chamfer, 4 of 30 unstable", "Scene reconstruction"),
     ("Table 2.2 (simple antipodal baseline 71.25 %, CGN 74.81 % / 62.60 %)", "Grasp benchmark: antipodal"),
+    ("Table 2.2 (active exploration with antipodal grasping 64.38 %)", "Grasp benchmark: explore"),
     ("Table 2.2 and 3.2.2 side by side: every method on the same 50 grasp scenes, twins included",
      "Every grasp method on the 50 grasp scenes"),
     ("2.2.4 SimKinect (CUDA 16 ms per image, sequential ~2 s)", "SimKinect"),

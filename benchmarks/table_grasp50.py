@@ -94,7 +94,8 @@ def collect(results: Path = RESULTS) -> tuple[list[dict], list[str]]:
         views = "11 views fused" if r["views"] == "all" else "top-down view"
         seg = "" if r.get("segmentation") != "ground truth" else ", ground-truth segmentation"
         rows.append({"method": r["label"], "input": f"SimKinect depth, {views}{seg}", "attempts": r["attempts"],
-                     "success_rate": r["success_rate"], "per_category": r["per_category"],
+                     "success_rate": 100 * r["successes"] / r["attempts"] if "successes" in r else r["success_rate"],
+                     "per_category": r["per_category"],
                      "seconds_per_attempt": r["seconds_per_attempt"], "thesis": TWIN_THESIS.get(r["twin"], "-"),
                      "source": f"{name}:{r['twin']}"})
     return rows, missing
