@@ -47,6 +47,7 @@ from grasp.baselines.antipodal_explore import (
     EXPLORE_CLOUD,
     ObservationFuser,
     begin_rendered_attempt,
+    grasp_observed,
     move_camera_to,
     observed_planning_scene,
     rolled,
@@ -62,9 +63,8 @@ from grasp.baselines.view_optimizer import (
     look_from_beyond,
 )
 from grasp.config import GraspConfig
-from grasp.executor import AttemptResult, grasp_in_world
+from grasp.executor import AttemptResult
 from grasp.grasp_search import sample_candidates
-from grasp.success import NO_CANDIDATE
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
@@ -283,22 +283,8 @@ def run_explore(spec: SceneSpec, db: ObjectDatabase, target_id: int, config: Gra
     """The active-exploration baseline on ``spec``'s object ``target_id`` (a rendered world)."""
     method = "explore-noisy" if config.explore.noisy_depth else "explore"
     a = begin_rendered_attempt(spec, db, target_id, config, method, config.explore.noise_seed, assets)
-    outcome, world, planner, executor, t0 = a.outcome, a.world, a.planner, a.executor, a.t0
     t1 = time.perf_counter()
-    exploration = ActiveExploration(world, planner, executor, target_id, config, a.key)
+    exploration = ActiveExploration(a.world, a.planner, a.executor, target_id, config, a.key)
     fuser = exploration.run()
-    outcome.extra["active"] = exploration.stats
-    scene = observed_planning_scene(fuser, target_id, config, spec.table)
-    outcome.timings["explore_s"] = time.perf_counter() - t1
-    if scene is None:
-        outcome.fail(NO_CANDIDATE, "the target was not seen by any camera")
-        outcome.stage = "explore"
-        outcome.sim_time_s = executor.steps * world.timestep
-        outcome.wall_s = time.perf_counter() - t0
-        return AttemptResult(outcome, executor.trajectory())
-    outcome.extra["observed_points"] = int(len(scene.points))
-    outcome.extra["observed_target_points"] = int(scene.target_mask.sum())
-    result = grasp_in_world(world, scene, planner, AntipodalSampler(config.antipodal), config.execution,
-                            config.success, outcome, target_id, executor=executor)
-    outcome.wall_s = time.perf_counter() - t0
-    return result
+    a.outcome.extra["active"] = exploration.stats
+    return grasp_observed(a, fuser, target_id, config, t1)

@@ -291,22 +291,30 @@ def run_antipodal(spec: SceneSpec, db: ObjectDatabase, target_id: int, config: G
     cfg = config.explore
     method = "antipodal-noisy" if cfg.noisy_depth else "antipodal"
     a = begin_rendered_attempt(spec, db, target_id, config, method, cfg.noise_seed, assets)
-    outcome, world, planner, executor, key, t0 = a.outcome, a.world, a.planner, a.executor, a.key, a.t0
     t1 = time.perf_counter()
-    fuser, stats = explore(world, planner, executor, target_id, cfg, key)
-    outcome.extra["explore"] = {**stats, "observations": len(fuser.observations)}
-    scene = observed_planning_scene(fuser, target_id, config, spec.table)
-    outcome.timings["explore_s"] = time.perf_counter() - t1
+    fuser, stats = explore(a.world, a.planner, a.executor, target_id, cfg, a.key)
+    a.outcome.extra["explore"] = {**stats, "observations": len(fuser.observations)}
+    return grasp_observed(a, fuser, target_id, config, t1)
+
+
+def grasp_observed(a: RenderedAttempt, fuser: ObservationFuser, target_id: int, config: GraspConfig,
+                   t_explore: float) -> AttemptResult:
+    """Stage 3 of an observation baseline: grasp ``target_id`` on the fused observations of
+    attempt ``a`` (its exploration began at ``t_explore``, ``perf_counter`` seconds), or fail
+    with ``no_candidate`` when no camera saw it."""
+    outcome, world, executor = a.outcome, a.world, a.executor
+    scene = observed_planning_scene(fuser, target_id, config, world.spec.table)
+    outcome.timings["explore_s"] = time.perf_counter() - t_explore
     if scene is None:
         outcome.fail(NO_CANDIDATE, "the target was not seen by any camera")
         outcome.stage = "explore"
         outcome.sim_time_s = executor.steps * world.timestep
-        outcome.wall_s = time.perf_counter() - t0
+        outcome.wall_s = time.perf_counter() - a.t0
         return AttemptResult(outcome, executor.trajectory())
     outcome.extra["observed_points"] = int(len(scene.points))
     outcome.extra["observed_target_points"] = int(scene.target_mask.sum())
     sampler = AntipodalSampler(config.antipodal)
-    result = grasp_in_world(world, scene, planner, sampler, config.execution, config.success, outcome, target_id,
+    result = grasp_in_world(world, scene, a.planner, sampler, config.execution, config.success, outcome, target_id,
                             executor=executor)
-    outcome.wall_s = time.perf_counter() - t0
+    outcome.wall_s = time.perf_counter() - a.t0
     return result
