@@ -177,12 +177,13 @@ def section(js: dict[str, Any]) -> str:
         views += f", --limit {js['limit']}"
     lines = [
         f"## Failure anatomy of `{js['bundle']}`: every ground-truth object, matched or why not "
-        f"(`python -m benchmarks.bench_failures --bundle {js['bundle']}`)",
+        f"(`{js.get('command', 'python -m benchmarks.bench_failures --bundle ' + js['bundle'])}`)",
         "",
         f"Machine: {js['machine']}. Bundle `{js['bundle']}`; frames `{js['frames_root']}` ({js['frames']} frames, "
         f"{views}; "
         f"{js['depth']} depth); {js['seconds']:.0f} s ({js['frames'] / max(js['seconds'], 1e-9):.2f} frames/s, "
-        f"network, voting and diagnosis; load average before/after {js.get('load', '?')}: a shared machine).",
+        f"network, voting and diagnosis; load average before/after {js.get('load', '?')}: a shared machine). "
+        f"Tabletop prior (`posenet/tabletop.py`): {'on' if js.get('tabletop') else 'off'}.",
         "",
         "Each ground-truth object is matched to the detection of its class with the highest exact 3D IoU (> 0), as "
         "in the views benchmark, or given the first reason that applies, from the network's outputs and the "
@@ -227,12 +228,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS / "failures.md", help="Markdown section to write")
     ap.add_argument("--json", type=Path, default=RESULTS / "failures.json", help="figures to write")
     ap.add_argument("--records", type=Path, default=None, help="also write one JSON line per GT object here")
+    ap.add_argument("--tabletop", choices=("bundle", "on", "off"), default="bundle",
+                    help="the tabletop prior on the boxes (posenet.tabletop): as the bundle says, on or off")
     args = ap.parse_args(argv)
 
     import torch
 
     from data.datasets import FrameDataset
     from posenet.predictor import Predictor
+    from posenet.voting import with_tabletop
 
     torch.set_num_threads(args.threads)
     if not args.bundle.is_file():
@@ -246,6 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {err}", file=sys.stderr)
         return 2
     predictor = Predictor.from_checkpoint(args.bundle, device=args.device)
+    predictor.voting = with_tabletop(predictor.voting, args.tabletop)
     indices = pick(len(dataset), args.limit)
     load_before = os.getloadavg()[0]
     t0 = time.perf_counter()
@@ -264,6 +269,7 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": round(seconds, 1),
         "load": load,
         "min_points": predictor.voting.min_points,
+        "tabletop": predictor.voting.tabletop is not None,
         "json": _rel(args.json),
     }
     js = summary(records, meta)

@@ -65,7 +65,11 @@ SECTIONS: tuple[Section, ...] = (
     # The shipped run (<= 2 h).
     Section("posenet_shipped_result", "benchmarks.train_tiny",
             ("--config", "configs/posenet/shipped.yaml", "--name", "shipped", "--export", SHIPPED), long=True),
-    Section("views", "benchmarks.bench_views", ("--results", "outputs/posenet/shipped/test_results/pred"), long=True),
+    # The shipped and the tiny bundle through Predictor, the tabletop prior off and on.
+    Section("posenet_shipped_tabletop", "benchmarks.bench_tabletop", (), long=True),
+    Section("posenet_tiny_tabletop", "benchmarks.bench_tabletop", ("--bundle", TINY, "--name", "tiny"), long=True),
+    # Top-down vs all views on the shipped pipeline's predictions (bench_tabletop's, prior on).
+    Section("views", "benchmarks.bench_views", ("--results", "outputs/tabletop/shipped/on"), long=True),
     Section("failures", "benchmarks.bench_failures", ("--bundle", SHIPPED), long=True),
     Section("failures_tiny", "benchmarks.bench_failures",
             ("--bundle", TINY, "--out", "benchmarks/results/failures_tiny.md",
@@ -121,6 +125,8 @@ ORDER = [s.name for s in SECTIONS]
 THESIS_INDEX = [
     ("Table 3.2 (pose mAP on the SAPIEN dataset, predicted and GT segmentation, both IoU modes)",
      "FFB6D-8OBB tiny: trained <= 30 min on a CPU"),
+    ("Table 3.2, the shipped network with the tabletop prior (Predictor, predicted segmentation)",
+     "Tabletop prior on the shipped network"),
     ("Figure 3.11 (top-down view vs all views)", "Top-down view vs all views"),
     ("3.3.6 twin grasp success (46.36 %), 3.2.2 plane-based twin (65.01 %)", "Grasping through reconstructed twins"),
     ("3.3.6 reconstruction: scene Chamfer, 4 of 30 unstable", "Scene reconstruction"),

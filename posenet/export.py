@@ -6,11 +6,11 @@ dicts only: loading it runs no code)::
 
     {
       "format": "tabletop-twin/ffb6d-8obb-bundle",   # BUNDLE_FORMAT
-      "format_version": "1.0",                       # BUNDLE_FORMAT_VERSION (major.minor)
+      "format_version": "1.1",                       # BUNDLE_FORMAT_VERSION (major.minor)
       "package_version": "0.1.0",                    # tabletop-twin that wrote it
       "network": {...},        # FFB6DConfig.to_dict()
       "inputs": {"image_size": [w, h], "n_points": n, "min_depth": m, "max_depth": m},
-      "voting": {...},         # VotingConfig fields
+      "voting": {...},         # VotingConfig fields ("tabletop": the tabletop prior's, or None; since 1.1)
       "class_names": ["BG", "bottle", ...],   # index = class id
       "state_dict": {...},     # FFB6D weights (no "net." prefix), float32
       "metadata": {"source": ..., "epoch": e, "global_step": s},
@@ -19,9 +19,10 @@ dicts only: loading it runs no code)::
 A bundle is refused (``IncompatibleBundleError``) when its ``format`` differs or its format
 major version differs from this package's; the message names both versions.
 
-Example::
+Examples::
 
     python -m posenet export --ckpt outputs/posenet/tiny/checkpoints/last.ckpt --out model.pt
+    python -m posenet export --bundle old.pt --tabletop on --out model.pt   # same weights, prior on
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from data.atomic import write_atomic
 from data.sampling import InputConfig
 from posenet.network import FFB6DConfig
 from posenet.version import BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, __version__, major
-from posenet.voting import VotingConfig
+from posenet.voting import TABLETOP_CHOICES, VotingConfig, with_tabletop
 
 REQUIRED_KEYS = ("format", "format_version", "package_version", "network", "inputs", "voting", "class_names",
                  "state_dict")
@@ -48,6 +49,20 @@ REQUIRED_KEYS = ("format", "format_version", "package_version", "network", "inpu
 
 class IncompatibleBundleError(ValueError):
     """A bundle of another format or of an incompatible format version."""
+
+
+def _plain(x: Any) -> Any:
+    """``x`` with every tuple made a list, recursively (a bundle holds lists and dicts only)."""
+    if isinstance(x, dict):
+        return {k: _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    return x
+
+
+def voting_dict(voting: VotingConfig) -> dict[str, Any]:
+    """The voting settings as a bundle stores them: plain dicts, lists and numbers."""
+    return _plain(asdict(voting))
 
 
 def make_bundle(
@@ -67,7 +82,7 @@ def make_bundle(
         "package_version": __version__,
         "network": network.to_dict(),
         "inputs": inputs.to_dict(),
-        "voting": asdict(voting),
+        "voting": voting_dict(voting),
         "class_names": [str(c) for c in class_names],
         "state_dict": {k: v.detach().cpu().contiguous().clone() for k, v in state_dict.items()},
         "metadata": dict(metadata or {}),
@@ -202,13 +217,30 @@ def read_torch_file(path: str | os.PathLike[str]) -> Any:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--ckpt", required=True, type=Path, help="PoseModule Lightning checkpoint (.ckpt)")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--ckpt", type=Path, help="PoseModule Lightning checkpoint (.ckpt)")
+    source.add_argument("--bundle", type=Path, help="an exported bundle, written again (with --tabletop)")
     parser.add_argument("--out", required=True, type=Path, help="bundle file to write (e.g. model.pt)")
+    parser.add_argument("--tabletop", choices=TABLETOP_CHOICES, default="bundle",
+                        help="the tabletop prior in the voting settings (posenet.tabletop): as the source has it "
+                             "(default), on or off")
+
+
+def with_voting_tabletop(bundle: Mapping[str, Any], choice: str, source: str) -> dict[str, Any]:
+    """``bundle`` with its voting's tabletop prior as ``choice`` says (:func:`posenet.voting.with_tabletop`),
+    in this package's bundle format version."""
+    voting = with_tabletop(_voting_config(bundle["voting"], source), choice)
+    return {**bundle, "voting": voting_dict(voting), "format_version": BUNDLE_FORMAT_VERSION}
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        bundle = bundle_from_checkpoint(args.ckpt)
+        if args.ckpt is not None:
+            bundle = bundle_from_checkpoint(args.ckpt)
+        else:
+            bundle = load_bundle(args.bundle)
+        if args.tabletop != "bundle" or args.ckpt is None:
+            bundle = with_voting_tabletop(bundle, args.tabletop, str(args.ckpt or args.bundle))
         save_bundle(bundle, args.out)
     except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
@@ -218,8 +250,8 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"wrote {args.out}: {BUNDLE_FORMAT} {BUNDLE_FORMAT_VERSION}, tabletop-twin {__version__}, "
         f"{n_params / 1e6:.2f} M weights, {net['num_classes']} classes, inputs {bundle['inputs']['image_size']} "
-        f"x {bundle['inputs']['n_points']} points (epoch {bundle['metadata']['epoch']}, "
-        f"step {bundle['metadata']['global_step']})"
+        f"x {bundle['inputs']['n_points']} points (epoch {bundle.get('metadata', {}).get('epoch', '?')}, "
+        f"step {bundle.get('metadata', {}).get('global_step', '?')})"
     )
     return 0
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from posenet.metrics import FrameResult, write_frame_json
+from posenet.voting import TABLETOP_CHOICES
 
 
 def frame_result(frame, detections, image_id: str) -> FrameResult:
@@ -60,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="which stored depth the network sees (default: the SimKinect one, as in training)")
     parser.add_argument("--limit", type=int, default=None, help="first N frames only")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument("--tabletop", choices=TABLETOP_CHOICES, default="bundle",
+                        help="the tabletop prior on the boxes (posenet.tabletop): as the bundle says (default), on or off")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -68,11 +71,13 @@ def run(args: argparse.Namespace) -> int:
 
     from data.datasets import FrameDataset
     from posenet.predictor import Predictor
+    from posenet.voting import with_tabletop
 
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
         predictor = Predictor.from_checkpoint(args.model)
+        predictor.voting = with_tabletop(predictor.voting, args.tabletop)
         frames = FrameDataset(args.frames, views=parse_views(args.views), load_coord=False)
     except (FileNotFoundError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)

@@ -34,11 +34,12 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from data.conventions import backproject
+from data.conventions import MUG_CLASS_ID, backproject
 from data.sampling import InputConfig, prepare_inputs
 from posenet.detection import Detection
 from posenet.export import bundle_configs, bundle_from_checkpoint, check_bundle, read_torch_file
 from posenet.network import FFB6D, FFB6DConfig
+from posenet.tabletop import refine_mug_handles
 from posenet.voting import DroppedInstance, VotedInstance, VotingConfig, vote_poses
 
 NETWORK_KEYS = ("rgb", "xyz_map", "cloud", "choose")
@@ -190,9 +191,13 @@ class Predictor:
         for k, v in enumerate(voted):
             labels_s[v.point_indices] = k + 1
         radius = self.dense_radius if self.dense_radius is not None else auto_dense_radius(xyz_s)
-        if dense and voted:
+        handles = self.voting.tabletop is not None and any(v.class_id == MUG_CLASS_ID for v in voted)
+        if (dense or handles) and voted:
             pix_label, pix_xyz = propagate_labels(depth, K, xyz_s, labels_s, radius, self.inputs)
-        else:
+            if handles:
+                dense_points = [pix_xyz[pix_label == k + 1] for k in range(len(voted))]
+                voted = refine_mug_handles(voted, dense_points, self.voting.tabletop)
+        if not (dense and voted):
             pix_label = pix_xyz = None
             w, h = self.inputs.image_size
             choose = prepared["choose"]

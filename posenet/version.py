@@ -17,7 +17,7 @@ except metadata.PackageNotFoundError:  # pragma: no cover - running from a sourc
     __version__ = "0.0.0+unknown"
 
 BUNDLE_FORMAT = "tabletop-twin/ffb6d-8obb-bundle"
-BUNDLE_FORMAT_VERSION = "1.0"
+BUNDLE_FORMAT_VERSION = "1.1"  # 1.1: voting.tabletop (posenet.tabletop), optional
 
 
 def major(version: str) -> int:

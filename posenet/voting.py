@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -50,6 +50,7 @@ import torch
 from data.conventions import ALWAYS_SYMMETRIC_CLASS_IDS, NOCS_CORNER_SIGNS
 from data.rotations import project_to_rotation_torch
 from data.umeyama import umeyama_batched
+from posenet.tabletop import TabletopPrior, apply_tabletop_prior
 
 logger = logging.getLogger(__name__)
 
@@ -72,6 +73,10 @@ class VotingConfig:
         min_extent: boxes thinner than this along any axis are dropped (degenerate corners).
         refine_iterations: alternations of the anisotropic box fit.
         symmetric_equal_xz: average the x and z extents of always-symmetric classes.
+        tabletop: the tabletop prior applied to every sample's detections
+            (:mod:`posenet.tabletop`: upright on the fitted table, a mug's yaw from its
+            handle's points); None (default) leaves the boxes as voted. A mapping is
+            read as :class:`~posenet.tabletop.TabletopPrior` fields.
     """
 
     bandwidth: float = 0.04
@@ -88,8 +93,13 @@ class VotingConfig:
     min_extent: float = 0.005
     refine_iterations: int = 10
     symmetric_equal_xz: bool = True
+    tabletop: TabletopPrior | None = None
 
     def __post_init__(self) -> None:
+        if isinstance(self.tabletop, Mapping):
+            self.tabletop = TabletopPrior(**dict(self.tabletop))
+        elif self.tabletop is not None and not isinstance(self.tabletop, TabletopPrior):
+            raise ValueError(f"VotingConfig: tabletop must be a TabletopPrior, a mapping or None, got {self.tabletop!r}")
         for name in ("bandwidth", "assign_radius", "tolerance", "min_extent"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"VotingConfig: {name} must be > 0, got {getattr(self, name)}")
@@ -114,6 +124,22 @@ class VotingConfig:
     @property
     def inlier_distance(self) -> float:
         return self.inlier_radius if self.inlier_radius is not None else 2.0 * self.corner_sigma
+
+
+TABLETOP_CHOICES = ("bundle", "on", "off")
+"""``--tabletop`` of the commands that run a bundle: as the bundle says, forced on, forced off."""
+
+
+def with_tabletop(cfg: VotingConfig, choice: str) -> VotingConfig:
+    """``cfg`` with the tabletop prior as ``choice`` (:data:`TABLETOP_CHOICES`) says; "on"
+    keeps the bundle's prior settings if it has them, else the defaults."""
+    if choice not in TABLETOP_CHOICES:
+        raise ValueError(f"tabletop must be one of {TABLETOP_CHOICES}, got {choice!r}")
+    if choice == "bundle":
+        return cfg
+    if choice == "off":
+        return replace(cfg, tabletop=None)
+    return replace(cfg, tabletop=cfg.tabletop or TabletopPrior())
 
 
 @dataclass
@@ -425,7 +451,10 @@ def vote_poses(
                 _drop(dropped, b, c, sel.numel(), f"fewer than min_points={cfg.min_points} points", sel, centre)
             else:
                 kept.append((c, sel, centre))
-        results.append(_instances_from_candidates(b, kept, xyz[b], kp[b], conf[b], cfg, dropped))
+        found = _instances_from_candidates(b, kept, xyz[b], kp[b], conf[b], cfg, dropped)
+        if cfg.tabletop is not None and found:
+            found = apply_tabletop_prior(found, xyz[b].cpu().numpy(), cls[b].cpu().numpy(), cfg.tabletop)
+        results.append(found)
     return results
 
 

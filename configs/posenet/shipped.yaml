@@ -69,6 +69,8 @@ model:
   class_weight_power: 0.5
   voting:
     bandwidth: 0.04
+    tabletop: {}             # the tabletop prior (posenet/tabletop.py): boxes upright on the fitted table,
+                             # a mug's yaw from its handle's points; every field at its default
   eval_class_ids: [1, 2, 4, 6]
   eval_iou_modes: [exact, nocs]
   eval_gtseg: true

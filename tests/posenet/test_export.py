@@ -22,6 +22,7 @@ from posenet.network import FFB6DConfig
 from posenet.network.synthetic import synthetic_box_batch
 from posenet.predictor import Predictor
 from posenet.version import BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, __version__
+from posenet.tabletop import TabletopPrior
 from posenet.voting import VotingConfig, vote_poses
 
 NET = FFB6DConfig.tiny(image_width=64, image_height=48, n_points=1024)
@@ -79,6 +80,25 @@ def test_checkpoint_and_bundle_load_with_weights_only(checkpoint, tmp_path):
     assert set(bundle["state_dict"]) == set(expected)
     for k, v in expected.items():
         torch.testing.assert_close(bundle["state_dict"][k], v, rtol=0, atol=0)
+
+
+def test_a_bundle_is_written_again_with_the_tabletop_prior_switched(checkpoint, tmp_path):
+    """``export --bundle IN --tabletop on|off``: the same weights and inputs, the voting's
+    prior switched, the bundle in this package's format version; plain in, plain out."""
+    ckpt, _ = checkpoint
+    plain, on, off = tmp_path / "plain.pt", tmp_path / "on.pt", tmp_path / "off.pt"
+    assert posenet_main(["export", "--ckpt", str(ckpt), "--out", str(plain)]) == 0
+    assert posenet_main(["export", "--bundle", str(plain), "--tabletop", "on", "--out", str(on)]) == 0
+    assert posenet_main(["export", "--bundle", str(on), "--tabletop", "off", "--out", str(off)]) == 0
+    a, b, c = (torch.load(p, weights_only=True) for p in (plain, on, off))
+    assert a["voting"]["tabletop"] is None and c["voting"]["tabletop"] is None
+    assert VotingConfig(**b["voting"]) == VotingConfig(bandwidth=0.035, tabletop=TabletopPrior())
+    assert _only_plain(b) and b["format_version"] == BUNDLE_FORMAT_VERSION and b["inputs"] == a["inputs"]
+    for k, v in a["state_dict"].items():
+        torch.testing.assert_close(b["state_dict"][k], v, rtol=0, atol=0)
+    assert Predictor.from_checkpoint(on).voting.tabletop == TabletopPrior()
+    with pytest.raises(SystemExit):  # one source only
+        posenet_main(["export", "--ckpt", str(ckpt), "--bundle", str(plain), "--out", str(off)])
 
 
 def test_predictor_reproduces_the_module_from_bundle_and_from_ckpt(checkpoint, tmp_path):
