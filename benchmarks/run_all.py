@@ -82,6 +82,12 @@ SECTIONS: tuple[Section, ...] = (
             ("--scenes", "30", "--variants",
              "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine,planes-ffb6d,planes",
              "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_30.md"), long=True),
+    # The shipped bundle with its tabletop prior (format 1.1): the network's twins again, the
+    # section above keeping the prior-off bundle's rows (cache key 820c4e0b) and the plane baselines.
+    Section("twin_grasp_30_tabletop", "benchmarks.bench_twin_grasp",
+            ("--scenes", "30", "--variants",
+             "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine",
+             "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_30_tabletop.md"), long=True),
     # The same twins from the 30-minute tiny network (issue 15: what the cover buys on its own).
     Section("twin_grasp_30_tiny", "benchmarks.bench_twin_grasp",
             ("--scenes", "30", "--variants", "ffb6d+refine+recover+cover,ffb6d+refine", "--bundle", TINY,

@@ -9,7 +9,10 @@ Steps per image:
 
 1. :func:`data.sampling.prepare_inputs` with the bundle's input config (the same function the
    data module trains with), its point sample drawn from ``default_rng(seed)``;
-2. the network, then :func:`posenet.voting.vote_poses` (on the predictor's device);
+2. the network, then :func:`posenet.voting.vote_poses` (on the predictor's device), with
+   the bundle's tabletop prior when it has one (:mod:`posenet.tabletop`); with the prior,
+   each mug's handle is then looked for again among its full-resolution pixels (those of
+   step 3), :func:`posenet.tabletop.refine_mug_handles`, whatever ``dense`` says;
 3. dense instance points: every valid depth pixel of the *original* image is back-projected
    with the original intrinsics and takes the instance label of its nearest sampled point
    (3D, ``scipy.spatial.cKDTree``) if that point is within ``dense_radius``; a pixel whose

@@ -224,9 +224,9 @@ def write_report(
     md = ["# Demo report", "", "The whole chain on the embedded procedural default (`make demo`).", ""]
     md += ["## At a glance", "", *at_a_glance(out), "",
            "The demo's own network comes from a few minutes of training on a few hundred frames: it "
-           "shows that every stage runs and feeds the next. The shipped model (`models/`, trained about an hour "
-           "on the benchmark scenes; none of the demo's objects or scenes among them) shows what the "
-           "pipeline does with a better network. `benchmarks/BENCHMARKS.md` has the measured figures.", ""]
+           "shows that every stage runs and feeds the next. The shipped model (`models/`, trained two hours "
+           "on the benchmark scenes, with the tabletop prior on its boxes; none of the demo's objects or "
+           "scenes among them, see its model card) shows what the pipeline does with a better network. `benchmarks/BENCHMARKS.md` has the measured figures.", ""]
     versus = shipped_vs_demo(out)
     if versus:
         md += ["Both networks on the same test views, twins from the top-down view, the same grasps:", "",
