@@ -217,6 +217,8 @@ def section(js: dict[str, Any]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from posenet.voting import TABLETOP_CHOICES
+
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bundle", type=Path, default=DEFAULT_BUNDLE, help="exported bundle (or PoseModule .ckpt)")
     ap.add_argument("--frames", type=Path, default=DEFAULT_FRAMES, help="folder of test frames (NOCS layout + sidecars)")
@@ -228,7 +230,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=RESULTS / "failures.md", help="Markdown section to write")
     ap.add_argument("--json", type=Path, default=RESULTS / "failures.json", help="figures to write")
     ap.add_argument("--records", type=Path, default=None, help="also write one JSON line per GT object here")
-    ap.add_argument("--tabletop", choices=("bundle", "on", "off"), default="bundle",
+    ap.add_argument("--tabletop", choices=TABLETOP_CHOICES, default="bundle",
                     help="the tabletop prior on the boxes (posenet.tabletop): as the bundle says, on or off")
     args = ap.parse_args(argv)
 

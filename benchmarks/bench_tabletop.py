@@ -126,8 +126,9 @@ def main(argv: list[str] | None = None) -> int:
         speed[mode], _ = run_mode(predictor, frames, out_root / mode)
         table[mode], n_frames = figures(out_root / mode)
 
-    tiny_result = RESULTS / f"posenet_{args.name}_result.json"
-    train_minutes = json.loads(tiny_result.read_text()).get("train_minutes") if tiny_result.is_file() else None
+    training_result = RESULTS / f"posenet_{args.name}_result.json"  # benchmarks.train_tiny's, for its wall time
+    train_minutes = (json.loads(training_result.read_text()).get("train_minutes")
+                     if training_result.is_file() else None)
     command = "python -m benchmarks.bench_tabletop" + ("" if args.name == "shipped" else
                                                        f" --bundle {args.bundle} --name {args.name}")
 
