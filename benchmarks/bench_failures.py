@@ -231,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, default=RESULTS / "failures.json", help="figures to write")
     ap.add_argument("--records", type=Path, default=None, help="also write one JSON line per GT object here")
     ap.add_argument("--tabletop", choices=TABLETOP_CHOICES, default="bundle",
-                    help="the tabletop prior on the boxes (posenet.tabletop): as the bundle says, on or off")
+                    help="the tabletop prior on the boxes (posenet.tabletop): as the bundle says, on (this version's "
+                         "default settings) or off")
     args = ap.parse_args(argv)
 
     import torch

@@ -10,9 +10,9 @@ Each mode runs the bundle over every test frame (``cache/datasets/bench/test``: 
 -m posenet infer``) and evaluates the NOCS protocol with the exact and the NOCS IoU
 (predicted segmentation; the ground-truth-segmentation rows need the Lightning module, see
 ``benchmarks.train_tiny``). "off" is the network and its voting alone; "on" adds the prior:
-boxes set upright on the RANSAC table plane, their height bounded by their points, and each
-mug's yaw from its handle's points (the network's point sample, then the full-resolution
-depth). Per-frame results go to ``outputs/tabletop/<name>/<mode>/<scene>__<view>.json``
+boxes set upright on the RANSAC table plane, their height bounded by their points, their
+axis and width fitted to their points, and each mug's yaw from its handle's points (the
+network's point sample, then the full-resolution depth). Per-frame results go to ``outputs/tabletop/<name>/<mode>/<scene>__<view>.json``
 (an interrupted run resumes; ``python -m benchmarks.bench_views --results`` reads them).
 
 Writes ``benchmarks/results/posenet_<name>_tabletop.md`` and ``.json``: the "on" figures as
@@ -144,8 +144,9 @@ def main(argv: list[str] | None = None) -> int:
         "",
         "mAP (%), NOCS protocol, predicted segmentation, mean over bottle, bowl, can, mug. \"off\": the network and "
         "its voting; \"on\": with the tabletop prior (`posenet/tabletop.py`: every box within 30° of the RANSAC "
-        "table normal turned upright and set on the table, its height at least its points' 98 % height, each mug "
-        "turned to the handle found among its points, sampled then full-resolution; hidden handles point away "
+        "table normal turned upright and set on the table, its height at least its points' 98 % height, its axis "
+        "and width fitted to its points as a body of revolution with the sensor's gains, each mug turned to the "
+        "handle found among its points; sampled points, then full-resolution pixels; hidden handles point away "
         "from the camera).",
         "",
         header,

@@ -68,6 +68,8 @@ SECTIONS: tuple[Section, ...] = (
     # The shipped and the tiny bundle through Predictor, the tabletop prior off and on.
     Section("posenet_shipped_tabletop", "benchmarks.bench_tabletop", (), long=True),
     Section("posenet_tiny_tabletop", "benchmarks.bench_tabletop", ("--bundle", TINY, "--name", "tiny"), long=True),
+    # The prior's sensor gains (its TabletopPrior defaults), measured on training frames.
+    Section("tabletop_calibration", "benchmarks.calibrate_tabletop", (), long=True),
     # Top-down vs all views on the shipped pipeline's predictions (bench_tabletop's, prior on).
     Section("views", "benchmarks.bench_views", ("--results", "outputs/tabletop/shipped/on"), long=True),
     Section("failures", "benchmarks.bench_failures", ("--bundle", SHIPPED), long=True),

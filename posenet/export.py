@@ -6,7 +6,7 @@ dicts only: loading it runs no code)::
 
     {
       "format": "tabletop-twin/ffb6d-8obb-bundle",   # BUNDLE_FORMAT
-      "format_version": "1.1",                       # BUNDLE_FORMAT_VERSION (major.minor)
+      "format_version": "1.2",                       # BUNDLE_FORMAT_VERSION (major.minor)
       "package_version": "0.1.0",                    # tabletop-twin that wrote it
       "network": {...},        # FFB6DConfig.to_dict()
       "inputs": {"image_size": [w, h], "n_points": n, "min_depth": m, "max_depth": m},
@@ -223,7 +223,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="bundle file to write (e.g. model.pt)")
     parser.add_argument("--tabletop", choices=TABLETOP_CHOICES, default="bundle",
                         help="the tabletop prior in the voting settings (posenet.tabletop): as the source has it "
-                             "(default), on or off")
+                             "(default), on (this version's default settings) or off")
 
 
 def with_voting_tabletop(bundle: Mapping[str, Any], choice: str, source: str) -> dict[str, Any]:

@@ -62,7 +62,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--limit", type=int, default=None, help="first N frames only")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     parser.add_argument("--tabletop", choices=TABLETOP_CHOICES, default="bundle",
-                        help="the tabletop prior on the boxes (posenet.tabletop): as the bundle says (default), on or off")
+                        help="the tabletop prior on the boxes (posenet.tabletop): as the bundle says (default), on (this version's default settings) or off")
 
 
 def run(args: argparse.Namespace) -> int:

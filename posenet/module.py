@@ -54,6 +54,8 @@ from posenet.metrics import FrameResult
 from posenet.metrics.pose_map import PoseMAP
 from posenet.network import FFB6D, FFB6DConfig
 from posenet.overlay import draw_box_overlay
+from posenet.pixels import detection_pixels
+from posenet.tabletop import refine_on_pixels
 from posenet.voting import VotedInstance, VotingConfig, vote_poses
 
 log = logging.getLogger(__name__)
@@ -245,15 +247,37 @@ class PoseModule(L.LightningModule):
             acc = (outputs["seg_logits"].argmax(1) == batch["labels"]).float().mean()
         self.log(f"{stage}/seg_acc", acc, **kw)
         if not train:
-            predicted = vote_poses(outputs, batch["cloud"], self.voting)
+            predicted = self.vote(outputs, batch)
             self.metrics[stage].update(frame_results(batch, predicted))
             if self.hparams.eval_gtseg:
-                oracle = vote_poses(outputs, batch["cloud"], self.voting, labels=batch["labels"],
-                                    instance_labels=batch["instance_labels"])
+                oracle = self.vote(outputs, batch, labels=batch["labels"], instance_labels=batch["instance_labels"])
                 self.metrics[f"{stage}_gtseg"].update(frame_results(batch, oracle))
             if stage == "val" and batch_idx == 0:
                 self._log_overlays(batch, predicted)
         return terms["loss"]
+
+    def vote(self, outputs: Mapping[str, torch.Tensor], batch: Mapping[str, Any],
+             **kwargs: Any) -> list[list[VotedInstance]]:
+        """:func:`~posenet.voting.vote_poses` of a batch (``kwargs``: its ground-truth
+        labels); with the tabletop prior, each box it set on the table is then fitted again
+        to its pixels of the batch's ``xyz_map`` (the network's resized image: every valid
+        pixel takes the detection of its nearest sampled point), as
+        :class:`~posenet.Predictor` does at the original resolution
+        (:func:`posenet.tabletop.refine_on_pixels`)."""
+        voted = vote_poses(outputs, batch["cloud"], self.voting, **kwargs)
+        prior = self.voting.tabletop
+        if prior is None or "xyz_map" not in batch or "intrinsics" not in batch:
+            return voted
+        out = []
+        for b, found in enumerate(voted):
+            if not any(v.table is not None for v in found):
+                out.append(found)
+                continue
+            depth = batch["xyz_map"][b, 2].detach().cpu().numpy().astype(np.float32)
+            K = batch["intrinsics"][b].detach().cpu().numpy().astype(np.float64)
+            xyz_s = batch["cloud"][b, :, :3].detach().cpu().numpy().astype(np.float64)
+            out.append(refine_on_pixels(found, detection_pixels(depth, K, xyz_s, found, self.input_config), prior))
+        return out
 
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor:
         return self.shared_step(batch, "train", batch_idx)
@@ -267,11 +291,11 @@ class PoseModule(L.LightningModule):
     def predict_step(self, batch: Mapping[str, Any], batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
         """``{"pred": [FrameResult], "gtseg": [FrameResult] | None}`` for the batch's frames."""
         outputs = self.net(batch)
-        pred = frame_results(batch, vote_poses(outputs, batch["cloud"], self.voting))
+        pred = frame_results(batch, self.vote(outputs, batch))
         gtseg = None
         if self.hparams.eval_gtseg:
-            gtseg = frame_results(batch, vote_poses(outputs, batch["cloud"], self.voting, labels=batch["labels"],
-                                                    instance_labels=batch["instance_labels"]))
+            gtseg = frame_results(batch, self.vote(outputs, batch, labels=batch["labels"],
+                                                   instance_labels=batch["instance_labels"]))
         return {"pred": pred, "gtseg": gtseg}
 
     # ------------------------------------------------------------------ epoch ends

@@ -11,8 +11,9 @@ Steps per image:
    data module trains with), its point sample drawn from ``default_rng(seed)``;
 2. the network, then :func:`posenet.voting.vote_poses` (on the predictor's device), with
    the bundle's tabletop prior when it has one (:mod:`posenet.tabletop`); with the prior,
-   each mug's handle is then looked for again among its full-resolution pixels (those of
-   step 3), :func:`posenet.tabletop.refine_mug_handles`, whatever ``dense`` says;
+   each box it set on the table is fitted again to its full-resolution pixels (those of
+   step 3), and each mug's handle looked for among them,
+   :func:`posenet.tabletop.refine_on_pixels`, whatever ``dense`` says;
 3. dense instance points: every valid depth pixel of the *original* image is back-projected
    with the original intrinsics and takes the instance label of its nearest sampled point
    (3D, ``scipy.spatial.cKDTree``) if that point is within ``dense_radius``; a pixel whose
@@ -35,19 +36,16 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 
-from data.conventions import MUG_CLASS_ID, backproject
 from data.sampling import InputConfig, prepare_inputs
 from posenet.detection import Detection
 from posenet.export import bundle_configs, bundle_from_checkpoint, check_bundle, read_torch_file
 from posenet.network import FFB6D, FFB6DConfig
-from posenet.tabletop import refine_mug_handles
+from posenet.pixels import auto_dense_radius, propagate_labels
+from posenet.tabletop import refine_on_pixels
 from posenet.voting import DroppedInstance, VotedInstance, VotingConfig, vote_poses
 
 NETWORK_KEYS = ("rgb", "xyz_map", "cloud", "choose")
-MIN_DENSE_RADIUS = 0.005
-MAX_DENSE_RADIUS = 0.05
 
 
 class Predictor:
@@ -194,12 +192,12 @@ class Predictor:
         for k, v in enumerate(voted):
             labels_s[v.point_indices] = k + 1
         radius = self.dense_radius if self.dense_radius is not None else auto_dense_radius(xyz_s)
-        handles = self.voting.tabletop is not None and any(v.class_id == MUG_CLASS_ID for v in voted)
-        if (dense or handles) and voted:
+        on_table = self.voting.tabletop is not None and any(v.table is not None for v in voted)
+        if (dense or on_table) and voted:
             pix_label, pix_xyz = propagate_labels(depth, K, xyz_s, labels_s, radius, self.inputs)
-            if handles:
+            if on_table:
                 dense_points = [pix_xyz[pix_label == k + 1] for k in range(len(voted))]
-                voted = refine_mug_handles(voted, dense_points, self.voting.tabletop)
+                voted = refine_on_pixels(voted, dense_points, self.voting.tabletop)
         if not (dense and voted):
             pix_label = pix_xyz = None
             w, h = self.inputs.image_size
@@ -228,53 +226,3 @@ class Predictor:
             out.append(Detection(class_id=v.class_id, score=v.score, sRT=v.sRT, scales=v.scales, points=points,
                                  mask=mask, handle_visible=None, instance_id=k + 1, info=info))
         return out
-
-
-def auto_dense_radius(xyz: np.ndarray) -> float:
-    """Three times the median nearest-neighbour spacing of ``xyz`` (n, 3), clipped to [5 mm, 5 cm]."""
-    if len(xyz) < 2:
-        return MAX_DENSE_RADIUS
-    d, _ = cKDTree(xyz).query(xyz, k=2)
-    return float(np.clip(3.0 * np.median(d[:, 1]), MIN_DENSE_RADIUS, MAX_DENSE_RADIUS))
-
-
-def propagate_labels(depth: np.ndarray, K: np.ndarray, xyz_s: np.ndarray, labels_s: np.ndarray, radius: float,
-                     inputs: InputConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Labels (H, W) int64 of the original image's valid pixels from sampled points.
-
-    ``xyz_s`` (n, 3) sampled points and ``labels_s`` (n,) their labels (0 none); a valid pixel
-    (depth within the input config's range) gets the label of its nearest sampled point
-    when that point is closer than ``radius`` metres, else 0. Returns the label image and
-    the (H, W, 3) back-projected points. Only pixels inside the labelled points' image
-    bounding boxes, grown by the pixel footprint of ``radius``, are searched: a pixel
-    outside cannot be within ``radius`` of a labelled point.
-    """
-    H0, W0 = depth.shape
-    valid = (depth >= inputs.min_depth) & (depth <= inputs.max_depth)
-    xyz = backproject(np.where(valid, depth, 0), K).astype(np.float64)
-    out = np.zeros((H0, W0), dtype=np.int64)
-    fg = labels_s > 0
-    if not fg.any():
-        return out, xyz
-    p = xyz_s[fg]
-    z = np.maximum(p[:, 2], 1e-6)
-    u = K[0, 0] * p[:, 0] / z + K[0, 2]
-    v = K[1, 1] * p[:, 1] / z + K[1, 2]
-    # Growth: a point within `radius` of a labelled point at depth >= z_min - radius projects
-    # within f * radius / (z_min - radius) pixels of it.
-    z_near = max(float(z.min()) - radius, inputs.min_depth, 1e-3)
-    grow = max(K[0, 0], K[1, 1]) * radius / z_near + 2.0
-    region = np.zeros((H0, W0), dtype=bool)
-    for lab in np.unique(labels_s[fg]):
-        sel = labels_s[fg] == lab
-        u0, u1 = int(np.floor(u[sel].min() - grow)), int(np.ceil(u[sel].max() + grow))
-        v0, v1 = int(np.floor(v[sel].min() - grow)), int(np.ceil(v[sel].max() + grow))
-        region[max(v0, 0): min(v1 + 1, H0), max(u0, 0): min(u1 + 1, W0)] = True
-    query = np.flatnonzero((region & valid).ravel())
-    if query.size == 0:
-        return out, xyz
-    dist, nearest = cKDTree(xyz_s).query(xyz.reshape(-1, 3)[query], k=1, distance_upper_bound=radius)
-    hit = np.isfinite(dist)
-    flat = out.reshape(-1)
-    flat[query[hit]] = labels_s[nearest[hit]]
-    return out, xyz

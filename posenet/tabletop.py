@@ -6,7 +6,7 @@ it stands on: bottles lean by a few degrees, and a mug's yaw is what the trainin
 gave it (``mug_yaw: view`` trains every mug with its handle away from the camera, because
 at 160x120 the network cannot see which way the handle points). Objects of a tabletop
 scene stand on the table (every scene of :mod:`data.scenes` does), which gives three
-constraints that the camera-frame points of one sample already contain (steps 1-3, run by
+constraints that the camera-frame points of one sample already contain (steps 1-4, run by
 :func:`posenet.voting.vote_poses` when ``VotingConfig.tabletop`` is set):
 
 1. **Table plane.** RANSAC (:func:`data.sampling.fit_dominant_plane`) on the points the
@@ -17,23 +17,30 @@ constraints that the camera-frame points of one sample already contain (steps 1-
    (a lying object, or a plane that is not its support). The box is then set on the table:
    its height is the larger of the voted one and the ``height_quantile`` of its points'
    heights (a top the sensor saw cannot be below the box's top), its base on the plane.
-3. **Mug handle.** In the table plane, the body of a mug is a circle whose centre and
-   radius (within ``radius_range`` of half the box's z extent, the extent across the
-   handle; never below that half) are fitted to the mug's points (soft-L1, then once more
-   on the points near the first circle, so the handle's points are outliers). Points more
-   than ``handle_margin`` beyond the circle and within ``reach_factor`` times the handle's
-   reach (the box's x extent minus its z extent) may be the handle's: the mug's own points
-   (those not deep inside another detection's box) and the points no detection holds (a
-   thin handle is often called background). The azimuth window (``handle_window_deg``)
-   holding the most of them, net of the points just beyond the reach in the same window
-   (a touching neighbour goes on past the reach, a handle does not), sets the box's x
-   axis if it holds ``handle_min_points``. Otherwise the handle is taken to be hidden
-   behind the body: pointing away from the camera, as the training targets had it. Either
-   way the box centre is the body axis moved half the handle's reach toward the handle
-   (the box spans the body and the handle).
-4. **Full resolution** (:func:`refine_mug_handles`, called by :class:`posenet.Predictor`,
-   which has the depth image): the same search on the detection's full-resolution pixels,
-   with ``dense_handle_min_points``; a handle found there replaces the sample's answer.
+3. **Body.** In the table plane, an upright object is a body of revolution (a bottle, a
+   bowl, a can, a mug's body): one axis and, per height band (``body_bands``), a radius,
+   fitted to the object's points (its own: those not deep inside another detection's box)
+   by soft-L1 on the radial residual, then again on the points near the fit, so that a
+   handle's or a neighbour's points drop out (``body_passes``, ``body_trim``). The widest
+   band's radius sets the box's width (a bottle's body, not its neck). The sensor's depth
+   rounds a silhouette off, so this radius runs short by a few millimetres and the surface
+   sits a little in front of the truth: the radius is multiplied by the class's
+   ``radius_gain`` and the axis moves away from the camera by ``axis_shift_gain`` times the
+   radius added (both measured on the training scenes, see the attribute docs). A fit
+   outside ``radius_range`` of the voted half-width is not used.
+4. **Mug handle.** Points more than ``handle_margin`` beyond the body and within
+   ``reach_factor`` times the handle's reach (the box's x extent minus its z extent, times
+   ``reach_gain`` once) may be the handle's: the mug's own points and the points no
+   detection holds (a thin handle is often called background). The azimuth window
+   (``handle_window_deg``) holding the most of them, net of the points just beyond the
+   reach in the same window (a touching neighbour goes on past the reach, a handle does
+   not), sets the box's x axis if it holds ``handle_min_points``. Otherwise the handle is
+   taken to be hidden behind the body: pointing away from the camera, as the training
+   targets had it. The box spans the body and, along x, the handle.
+5. **Pixels** (:func:`refine_on_pixels`, called by :class:`posenet.Predictor`, which has
+   the depth image): steps 3 and 4 again on each detection's full-resolution pixels (at
+   most ``body_max_points`` of them for the fit; ``dense_handle_min_points`` for a handle).
+   A handle found there replaces the sample's answer.
 
 All positions are in the camera frame (OpenCV), metres. The prior changes only ``sRT`` and
 ``scales`` of a detection; its points, corners, score and centre vote stay as voted.
@@ -42,13 +49,13 @@ All positions are in the camera frame (OpenCV), metres. The prior changes only `
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from data.conventions import MUG_CLASS_ID
+from data.conventions import CATEGORY_IDS, CATEGORY_NAMES, MUG_CLASS_ID
 from data.rotations import rodrigues
 from data.sampling import fit_dominant_plane
 
@@ -68,13 +75,33 @@ class TabletopPrior:
         handle_min_points: fewest handle points (net of the points beyond its reach, see
             :func:`handle_direction`) that set a mug's yaw.
         dense_handle_min_points: the same for the search among full-resolution points
-            (:func:`refine_mug_handles`).
+            (:func:`refine_on_pixels`).
         handle_window_deg: half-width of the azimuth window that gathers a handle's points.
         reach_factor: the handle's points lie up to this many times the box's handle reach
             (x extent minus z extent) beyond the body (voted x extents run short).
         beyond_m: how far past the handle's reach points count against an azimuth.
-        circle_loss_m: soft-L1 scale of the body-circle fit.
-        radius_range: bounds of the fitted body radius, as factors of half the box's z extent.
+        circle_loss_m: soft-L1 scale of the body fit (metres).
+        radius_range: a fitted widest radius outside these factors of half the box's z
+            extent is not used (the fit went astray).
+        fit_body: fit each upright box's axis and width to its points (step 3).
+        body_bands: equal height bands of the body fit, each with its own radius.
+        body_min_band_points: fewest points of a band that gets a radius.
+        body_passes: fits, each on the points within ``body_trim`` loss scales of the last.
+        body_trim: see ``body_passes``.
+        body_max_points: points of one body fit at most (an even stride over a depth image's).
+        dense_min_points: fewest full-resolution pixels for step 5.
+        radius_gain: (category name, factor) pairs: the fitted radius times the factor. The
+            defaults are the median true / fitted width on 155 frames of the benchmark's
+            training scenes (``configs/data/bench.yaml``, SimKinect depth at 640x480), whose
+            silhouettes the simulated sensor rounds off, as ``python -m
+            benchmarks.calibrate_tabletop`` measures them; a class not named gets 1. Other
+            depth sensors need their own (1 for exact depth).
+        axis_shift_gain: the axis moves away from the camera, in the table plane, by this
+            many times the radius the gain added, times the in-plane part of the line of
+            sight (a top-down view sees the whole rim: no shift). 2 was best on the same
+            frames: the sensor's surface also lies a little in front of the truth.
+        reach_gain: a mug's voted handle reach is multiplied by this once (voted x extents
+            run short; the median true / voted reach on the same frames).
     """
 
     max_tilt_deg: float = 30.0
@@ -88,15 +115,36 @@ class TabletopPrior:
     reach_factor: float = 1.5
     beyond_m: float = 0.02
     circle_loss_m: float = 0.003
-    radius_range: tuple[float, float] = (0.8, 1.25)
+    radius_range: tuple[float, float] = (0.5, 2.0)
+    handle_heights: tuple[float, float] = (0.1, 1.02)
+    fit_body: bool = True
+    body_bands: int = 6
+    body_min_band_points: int = 4
+    body_passes: int = 3
+    body_trim: float = 2.0
+    body_max_points: int = 800
+    dense_min_points: int = 10
+    radius_gain: tuple[tuple[str, float], ...] = (("bottle", 1.057), ("bowl", 1.068), ("can", 1.132), ("mug", 1.048))
+    axis_shift_gain: float = 2.0
+    reach_gain: float = 1.378
 
     def __post_init__(self) -> None:
         if not 0.0 < self.max_tilt_deg <= 90.0:
             raise ValueError(f"TabletopPrior: max_tilt_deg must be in (0, 90], got {self.max_tilt_deg}")
-        for name in ("plane_inlier_m", "handle_margin", "circle_loss_m", "beyond_m", "handle_window_deg"):
+        for name in ("plane_inlier_m", "handle_margin", "circle_loss_m", "beyond_m", "handle_window_deg", "body_trim"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"TabletopPrior: {name} must be > 0, got {getattr(self, name)}")
-        for name in ("min_table_points", "handle_min_points", "dense_handle_min_points"):
+        gains = self.radius_gain.items() if isinstance(self.radius_gain, Mapping) else self.radius_gain
+        gains = tuple(sorted((str(name), float(g)) for name, g in gains))
+        for name, g in gains:
+            if name not in CATEGORY_IDS or not g > 0:
+                raise ValueError(f"TabletopPrior: radius_gain needs category names and gains > 0, got {name!r}: {g}")
+        object.__setattr__(self, "radius_gain", gains)
+        for name in ("axis_shift_gain", "reach_gain"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"TabletopPrior: {name} must be >= 0, got {getattr(self, name)}")
+        for name in ("min_table_points", "handle_min_points", "dense_handle_min_points", "body_bands",
+                     "body_min_band_points", "body_passes", "body_max_points", "dense_min_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TabletopPrior: {name} must be >= 1, got {getattr(self, name)}")
         object.__setattr__(self, "radius_range", tuple(float(v) for v in self.radius_range))
@@ -106,6 +154,10 @@ class TabletopPrior:
         q = self.height_quantile
         if q is not None and not 0.0 < q <= 1.0:
             raise ValueError(f"TabletopPrior: height_quantile must be in (0, 1] or None, got {q}")
+
+    def gain_of(self, class_id: int) -> float:
+        """The ``radius_gain`` of a class id (1 for a class it does not name)."""
+        return dict(self.radius_gain).get(CATEGORY_NAMES.get(int(class_id), ""), 1.0)
 
 
 def rotation_taking(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -140,30 +192,47 @@ def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(n, u)
 
 
-def _radial_residuals(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Distances of the 2D points ``q`` (M, 2) from the circle ``p = (cx, cy, r)``."""
-    return np.linalg.norm(q - p[:2], axis=1) - p[2]
+def band_indices(heights: np.ndarray, height: float, bands: int) -> np.ndarray:
+    """(M,) index of the height band (of ``bands`` equal ones over ``[0, height]``) of each height."""
+    return np.clip((np.asarray(heights) / max(height, 1e-9) * bands).astype(np.int64), 0, bands - 1)
 
 
-def body_circle(q: np.ndarray, radius: float, start: np.ndarray, prior: TabletopPrior) -> tuple[np.ndarray, float]:
-    """Centre (2,) and radius of the circle through the 2D points ``q`` (M, 2): soft-L1 on
-    the radial residual, from ``start`` and ``radius``, the radius kept within
-    ``radius_range`` of ``radius``; refitted once on the points within three loss scales
-    of the first circle (the handle's and a neighbour's points left out)."""
-    lo, hi = prior.radius_range
-    bounds = ([-np.inf, -np.inf, lo * radius], [np.inf, np.inf, hi * radius])
-    p = np.array([*start, radius], dtype=np.float64)
-    for _ in range(2):  # the second pass on the points near the first circle only
-        fit = least_squares(_radial_residuals, p, args=(q,), bounds=bounds, loss="soft_l1",
-                            f_scale=prior.circle_loss_m, max_nfev=100)
+def body_fit(q: np.ndarray, band: np.ndarray, radius: float, start: np.ndarray,
+             prior: TabletopPrior) -> tuple[np.ndarray, float] | None:
+    """Axis (2,) and widest radius (m) of a body of revolution through the 2D points ``q``
+    (M, 2, in the table plane) of height bands ``band`` (M,): one centre, one radius per band
+    holding ``body_min_band_points`` (a bottle's neck, a tapered mug), soft-L1 on the radial
+    residual from ``start`` and ``radius``; ``body_passes`` fits, each on the points within
+    ``body_trim`` loss scales of the last (a handle's and a neighbour's points drop out). None when no
+    band holds enough points, or the widest radius is not within ``radius_range`` of
+    ``radius`` (the fit went astray: the box keeps its width)."""
+    counts = np.bincount(band, minlength=prior.body_bands)
+    used = np.flatnonzero(counts >= prior.body_min_band_points)
+    if used.size == 0:
+        return None
+    slot = np.full(prior.body_bands, -1)
+    slot[used] = np.arange(used.size)
+    keep = slot[band] >= 0
+    q, k = q[keep], slot[band[keep]]
+    p = np.concatenate([np.asarray(start, dtype=np.float64), np.full(used.size, radius)])
+
+    def residuals(p: np.ndarray, q: np.ndarray, k: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(q - p[:2], axis=1) - np.abs(p[2:][k])
+
+    for _ in range(prior.body_passes):  # each pass on the points near the last fit only
+        fit = least_squares(residuals, p, args=(q, k), loss="soft_l1", f_scale=prior.circle_loss_m, max_nfev=100)
         if not np.all(np.isfinite(fit.x)):
-            return np.asarray(start, dtype=np.float64), radius
+            return None
         p = fit.x
-        near = np.abs(np.linalg.norm(q - p[:2], axis=1) - p[2]) < 3.0 * prior.circle_loss_m
-        if near.sum() < 3:
+        near = np.abs(residuals(p, q, k)) < prior.body_trim * prior.circle_loss_m
+        if np.bincount(k[near], minlength=used.size).min() < 2:
             break
-        q = q[near]
-    return p[:2], float(p[2])
+        q, k = q[near], k[near]
+    widest = float(np.abs(p[2:]).max())
+    lo, hi = prior.radius_range
+    if not lo * radius <= widest <= hi * radius:
+        return None
+    return p[:2], widest
 
 
 def handle_direction(offset: np.ndarray, radius: float, reach: float, prior: TabletopPrior) -> np.ndarray | None:
@@ -216,57 +285,103 @@ def upright_box(sRT: np.ndarray, scales: np.ndarray, points: np.ndarray, n: np.n
         extents[1] = max(extents[1], top)
     t = sRT[:3, 3]
     t_up = t - (n @ t + d) * n + 0.5 * extents[1] * n
-    s_new = float(np.linalg.norm(extents))
+    return box_matrix(R_up, t_up, extents)
+
+
+def box_matrix(R: np.ndarray, centre: np.ndarray, extents: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(sRT, scales)`` (NOCS form) of the box of rotation ``R``, ``centre`` and metric ``extents``."""
+    s = float(np.linalg.norm(extents))
     out = np.eye(4)
-    out[:3, :3] = s_new * R_up
-    out[:3, 3] = t_up
-    return out, extents / s_new
+    out[:3, :3] = s * R
+    out[:3, 3] = centre
+    return out, np.asarray(extents, dtype=np.float64) / s
 
 
-def mug_handle_box(sRT: np.ndarray, scales: np.ndarray, points: np.ndarray, loose: np.ndarray, n: np.ndarray,
-                   d: float, prior: TabletopPrior) -> tuple[np.ndarray, bool]:
-    """An upright mug box (``sRT`` whose y is ``n``) turned about ``n`` so that its x axis
-    points at the handle, or away from the camera when none is found; returns ``(sRT,
-    found)``, extents kept. The body circle is fitted to the mug's ``points`` (M, 3); the
-    handle is looked for among them and among ``loose`` (K, 3), the sample's points that
-    no detection holds (a thin handle's points are often classified as background or left
-    out by the clustering)."""
+@dataclass(frozen=True)
+class Body:
+    """An upright box seen as a body of revolution: ``axis`` (3,) a point of its axis on the
+    table (camera frame, m), ``radius`` (m) its widest, ``reach`` (m) a mug handle's beyond
+    the body (0 for the other classes), with the box's rotation ``R`` (y the table normal),
+    height (m) and class."""
+
+    axis: np.ndarray
+    radius: float
+    reach: float
+    R: np.ndarray
+    height: float
+    class_id: int
+
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(sRT, scales)``: the box spans the body and, along x, the handle."""
+        extents = np.array([2 * self.radius + self.reach, self.height, 2 * self.radius])
+        centre = self.axis + 0.5 * self.height * self.R[:, 1] + 0.5 * self.reach * self.R[:, 0]
+        return box_matrix(self.R, centre, extents)
+
+
+def body_of(sRT: np.ndarray, scales: np.ndarray, class_id: int) -> Body:
+    """The :class:`Body` of an upright box as it stands (a mug's body on the side away from x)."""
     s = float(np.linalg.norm(sRT[:3, 0]))
     R, t = sRT[:3, :3] / s, sRT[:3, 3]
     extents = s * np.asarray(scales, dtype=np.float64)
-    radius = 0.5 * extents[2]
-    reach = max(extents[0] - extents[2], 0.0)
+    reach = max(extents[0] - extents[2], 0.0) if class_id == MUG_CLASS_ID else 0.0
+    axis = t - 0.5 * extents[1] * R[:, 1] - 0.5 * reach * R[:, 0]
+    return Body(axis=axis, radius=0.5 * float(extents[2]), reach=reach, R=R, height=float(extents[1]),
+                class_id=int(class_id))
+
+
+def fitted_body(body: Body, points: np.ndarray, prior: TabletopPrior) -> Body | None:
+    """``body`` with its axis and radius fitted to its ``points`` (M, 3) (:func:`body_fit`),
+    where the sensor's points lie; None when no band holds enough points or the fit goes
+    astray. :func:`sensor_corrected` turns it into the object's."""
+    n = body.R[:, 1]
+    if len(points) < prior.body_min_band_points:
+        return None
+    points = points[:: -(-len(points) // prior.body_max_points)]  # an even stride: a depth image's thousands
     u, w = plane_basis(n)
-    q = np.stack([(points - t) @ u, (points - t) @ w], axis=1)
-    heights = points @ n + d
-    x_now = np.array([R[:, 0] @ u, R[:, 0] @ w])
-    x_now /= max(np.linalg.norm(x_now), 1e-12)
-    centre = -0.5 * reach * x_now
-    if len(q) >= 3:
-        centre, fitted = body_circle(q, radius, centre, prior)
-        radius = max(radius, fitted)  # a circle fitted too small takes the body's own points for a handle
+    rel = points - body.axis
+    q = np.stack([rel @ u, rel @ w], axis=1)
+    fit = body_fit(q, band_indices(rel @ n, body.height, prior.body_bands), body.radius, np.zeros(2), prior)
+    if fit is None:
+        return None
+    centre, fitted = fit
+    return replace(body, axis=body.axis + centre[0] * u + centre[1] * w, radius=fitted)
 
-    def band(h: np.ndarray) -> np.ndarray:  # the handle's heights: clear of the base and the rim
-        return (h > 0.1 * extents[1]) & (h < 0.95 * extents[1])
 
-    loose = loose[band(loose @ n + d)]
-    q_loose = np.stack([(loose - t) @ u, (loose - t) @ w], axis=1)
-    along = handle_direction(np.vstack([q[band(heights)], q_loose]) - centre, radius, reach, prior)
-    axis_point = t + centre[0] * u + centre[1] * w
+def sensor_corrected(body: Body, prior: TabletopPrior) -> Body:
+    """A fitted ``body`` corrected for the sensor (step 3): the depth rounds the silhouette
+    off, so the fitted radius runs short; it is multiplied by the class's ``radius_gain``,
+    and the axis moves away from the camera, in the table plane, by ``axis_shift_gain``
+    times the radius added, scaled by how much of the line of sight lies in the plane (a
+    top-down view sees the whole rim and needs no shift)."""
+    n = body.R[:, 1]
+    radius = body.radius * prior.gain_of(body.class_id)
+    sight = body.axis / max(float(np.linalg.norm(body.axis)), 1e-12)
+    axis = body.axis + prior.axis_shift_gain * (radius - body.radius) * (sight - (sight @ n) * n)
+    return replace(body, axis=axis, radius=radius)
+
+
+def turned_to_handle(body: Body, points: np.ndarray, loose: np.ndarray, prior: TabletopPrior) -> tuple[Body, bool]:
+    """A mug's ``body`` turned about its axis so that x points at the handle found among its
+    ``points`` (M, 3) and ``loose`` (K, 3) (the sample's points no detection holds: a thin
+    handle is often called background), or away from the camera when none is found; returns
+    ``(body, found)``. Only points at the handle's heights count (clear of base and rim)."""
+    n = body.R[:, 1]
+    u, w = plane_basis(n)
+    candidates = np.vstack([points, loose])
+    h = (candidates - body.axis) @ n
+    candidates = candidates[(h > prior.handle_heights[0] * body.height) & (h < prior.handle_heights[1] * body.height)]
+    rel = candidates - body.axis
+    along = handle_direction(np.stack([rel @ u, rel @ w], axis=1), body.radius, body.reach, prior)
     found = along is not None
     if found:
         direction = along[0] * u + along[1] * w
     else:  # hidden: behind the body, as seen from the camera (the origin)
-        direction = axis_point - (axis_point @ n) * n
+        direction = body.axis - (body.axis @ n) * n
     norm = np.linalg.norm(direction)
     if norm < 1e-9:
-        return sRT, False
+        return body, False
     x = direction / norm
-    R_new = np.stack([x, n, np.cross(x, n)], axis=1)
-    out = np.eye(4)
-    out[:3, :3] = s * R_new
-    out[:3, 3] = axis_point + 0.5 * reach * x
-    return out, found
+    return replace(body, R=np.stack([x, n, np.cross(x, n)], axis=1)), found
 
 
 def inside_any_box(points: np.ndarray, boxes: Sequence, margin: float) -> np.ndarray:
@@ -285,7 +400,8 @@ def apply_tabletop_prior(instances: Sequence, xyz: np.ndarray, labels: np.ndarra
     """The detections of one sample with the prior applied (new objects; the inputs are
     not modified): ``instances`` are :class:`~posenet.voting.VotedInstance`, ``xyz`` (N, 3)
     the sample's points (camera frame, metres), ``labels`` (N,) the classes the voting
-    used. Without a table plane the detections are returned as they are."""
+    used. Without a table plane the detections are returned as they are; a box set on the
+    table carries the plane as ``table``."""
     xyz = np.asarray(xyz, dtype=np.float64)
     plane = table_plane(xyz, labels, prior)
     if plane is None:
@@ -301,39 +417,57 @@ def apply_tabletop_prior(instances: Sequence, xyz: np.ndarray, labels: np.ndarra
         if up is None:
             out.append(inst)
             continue
-        sRT, scales = up
+        body = body_of(*up, inst.class_id)
+        body = replace(body, reach=prior.reach_gain * body.reach)
+        own = points[~inside_any_box(points, [o for o in instances if o is not inst], -prior.handle_margin)]
+        fitted = fitted_body(body, own, prior) if prior.fit_body else None
+        if fitted is not None:
+            body = fitted
         if inst.class_id == MUG_CLASS_ID:
-            own = ~inside_any_box(points, [o for o in instances if o is not inst], -prior.handle_margin)
-            sRT, _ = mug_handle_box(sRT, scales, points[own], xyz[loose], n, d, prior)
-        out.append(replace(inst, sRT=sRT, scales=scales))
+            body, _ = turned_to_handle(body, own, xyz[loose], prior)
+        if fitted is not None:
+            body = sensor_corrected(body, prior)
+        sRT, scales = body.box()
+        out.append(replace(inst, sRT=sRT, scales=scales, table=np.array([*n, d])))
     return out
 
 
-def refine_mug_handles(instances: Sequence, dense_points: Sequence[np.ndarray], prior: TabletopPrior) -> list:
-    """The handle search of :func:`mug_handle_box` again, on each mug's full-resolution points.
+def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], prior: TabletopPrior) -> list:
+    """The body fit and the handle search of :func:`apply_tabletop_prior` again, on each
+    detection's pixels of the depth image.
 
-    The network's point sample holds one or two points of a handle that shows only a sliver
-    (a handle counts as visible from 30 pixels at 640x480); the depth image holds all of
-    them. ``dense_points[k]`` (P_k, 3), camera frame, metres, are the back-projected pixels
-    that the predictor gives detection ``k`` (each pixel takes the detection of its nearest
-    sampled point, :func:`posenet.predictor.propagate_labels`), so that a neighbour's pixels
-    and the depth's flying pixels at silhouettes stay out. A mug (as
-    :func:`apply_tabletop_prior` left it: upright, its y axis the table normal and its base
-    on the table) whose handle is found among them with ``dense_handle_min_points`` is
-    turned to it; any other detection is returned as it is.
+    The network's point sample holds a few dozen points of a small object and one or two of
+    a handle that shows only a sliver (a handle counts as visible from 30 pixels at
+    640x480); the depth image holds all of them. ``pixel_points[k]`` (P_k, 3), camera
+    frame, metres, are the back-projected pixels that the predictor gives detection ``k``
+    (each pixel takes the detection of its nearest sampled point,
+    :func:`posenet.pixels.propagate_labels`), so that a neighbour's pixels and the
+    depth's flying pixels at silhouettes stay out. A detection that the prior set on the
+    table (``table`` not None) with ``dense_min_points`` pixels is fitted again (the sensor
+    correction applies to the new fit, once; the handle's reach is kept); a mug is turned
+    to a handle found with ``dense_handle_min_points``. Any other detection is returned as
+    it is.
     """
-    if len(dense_points) != len(instances):
-        raise ValueError(f"refine_mug_handles: {len(dense_points)} point sets for {len(instances)} detections")
+    if len(pixel_points) != len(instances):
+        raise ValueError(f"refine_on_pixels: {len(pixel_points)} point sets for {len(instances)} detections")
     dense = replace(prior, handle_min_points=prior.dense_handle_min_points)
     out = []
-    for inst, pts in zip(instances, dense_points, strict=True):
-        if inst.class_id != MUG_CLASS_ID or len(pts) < dense.handle_min_points:
+    for k, (inst, pts) in enumerate(zip(instances, pixel_points, strict=True)):
+        if getattr(inst, "table", None) is None or len(pts) < prior.dense_min_points:
             out.append(inst)
             continue
-        s = float(np.linalg.norm(inst.sRT[:3, 0]))
-        n = inst.sRT[:3, 1] / s
-        d = 0.5 * s * float(inst.scales[1]) - float(n @ inst.sRT[:3, 3])  # the base on the table
-        sRT, found = mug_handle_box(inst.sRT, inst.scales, np.asarray(pts, dtype=np.float64), np.zeros((0, 3)),
-                                    n, d, dense)
-        out.append(replace(inst, sRT=sRT) if found else inst)
+        pts = np.asarray(pts, dtype=np.float64)
+        pts = pts[~inside_any_box(pts, [o for j, o in enumerate(instances) if j != k], -prior.handle_margin)]
+        body = body_of(inst.sRT, inst.scales, inst.class_id)
+        fitted = fitted_body(body, pts, dense) if prior.fit_body else None
+        if fitted is not None:
+            body = fitted
+        if inst.class_id == MUG_CLASS_ID:
+            turned, found = turned_to_handle(body, pts, np.zeros((0, 3)), dense)
+            if found:
+                body = turned
+        if fitted is not None:
+            body = sensor_corrected(body, prior)
+        sRT, scales = body.box()
+        out.append(replace(inst, sRT=sRT, scales=scales))
     return out

@@ -17,7 +17,7 @@ except metadata.PackageNotFoundError:  # pragma: no cover - running from a sourc
     __version__ = "0.0.0+unknown"
 
 BUNDLE_FORMAT = "tabletop-twin/ffb6d-8obb-bundle"
-BUNDLE_FORMAT_VERSION = "1.1"  # 1.1: voting.tabletop (posenet.tabletop), optional
+BUNDLE_FORMAT_VERSION = "1.2"  # 1.1: voting.tabletop (posenet.tabletop), optional; 1.2: its body-fit fields
 
 
 def major(version: str) -> int:

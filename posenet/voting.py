@@ -127,19 +127,21 @@ class VotingConfig:
 
 
 TABLETOP_CHOICES = ("bundle", "on", "off")
-"""``--tabletop`` of the commands that run a bundle: as the bundle says, forced on, forced off."""
+"""``--tabletop`` of the commands that run a bundle: as the bundle says, on with this package's
+default settings, off."""
 
 
 def with_tabletop(cfg: VotingConfig, choice: str) -> VotingConfig:
-    """``cfg`` with the tabletop prior as ``choice`` (:data:`TABLETOP_CHOICES`) says; "on"
-    keeps the bundle's prior settings if it has them, else the defaults."""
+    """``cfg`` with the tabletop prior as ``choice`` (:data:`TABLETOP_CHOICES`) says; "on" is
+    :class:`~posenet.tabletop.TabletopPrior`'s defaults, whatever the bundle stored (a bundle
+    written by an older version keeps its own settings under "bundle")."""
     if choice not in TABLETOP_CHOICES:
         raise ValueError(f"tabletop must be one of {TABLETOP_CHOICES}, got {choice!r}")
     if choice == "bundle":
         return cfg
     if choice == "off":
         return replace(cfg, tabletop=None)
-    return replace(cfg, tabletop=cfg.tabletop or TabletopPrior())
+    return replace(cfg, tabletop=TabletopPrior())
 
 
 @dataclass
@@ -155,6 +157,9 @@ class VotedInstance:
         corners: (8, 3) the voted corners (NOCS corner order), the box fit's input.
         centre_vote: (3,) the centre mode of the instance's votes.
         fit_rmse: RMS distance between the voted corners and the fitted box's corners.
+        table: (4,) ``(n, d)`` of the table plane that the tabletop prior set this box on
+            (its y axis is ``n``, its base at ``n . p + d = 0``); None when the prior did
+            not (off, no table found, or a box leaning past its limit).
     """
 
     class_id: int
@@ -165,6 +170,7 @@ class VotedInstance:
     corners: np.ndarray
     centre_vote: np.ndarray = field(default_factory=lambda: np.zeros(3))
     fit_rmse: float = 0.0
+    table: np.ndarray | None = None
 
 
 @dataclass

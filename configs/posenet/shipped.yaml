@@ -70,7 +70,9 @@ model:
   voting:
     bandwidth: 0.04
     tabletop: {}             # the tabletop prior (posenet/tabletop.py): boxes upright on the fitted table,
-                             # a mug's yaw from its handle's points; every field at its default
+                             # axis and width fitted to their points, a mug's yaw from its handle's
+                             # points; every field at its default (a checkpoint keeps the settings it
+                             # was trained with: predict --ckpt_path restores them)
   eval_class_ids: [1, 2, 4, 6]
   eval_iou_modes: [exact, nocs]
   eval_gtseg: true

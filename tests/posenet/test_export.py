@@ -21,8 +21,8 @@ from posenet.module import PoseModule
 from posenet.network import FFB6DConfig
 from posenet.network.synthetic import synthetic_box_batch
 from posenet.predictor import Predictor
-from posenet.version import BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, __version__
 from posenet.tabletop import TabletopPrior
+from posenet.version import BUNDLE_FORMAT, BUNDLE_FORMAT_VERSION, __version__
 from posenet.voting import VotingConfig, vote_poses
 
 NET = FFB6DConfig.tiny(image_width=64, image_height=48, n_points=1024)

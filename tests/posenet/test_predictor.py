@@ -11,7 +11,8 @@ from data.sampling import InputConfig, prepare_inputs
 from posenet.detection import Detection
 from posenet.network import FFB6D, FFB6DConfig
 from posenet.network.synthetic import synthetic_box_batch
-from posenet.predictor import Predictor, auto_dense_radius, propagate_labels
+from posenet.pixels import auto_dense_radius, propagate_labels
+from posenet.predictor import Predictor
 from posenet.voting import VotingConfig, vote_poses
 
 NET = FFB6DConfig.tiny(image_width=64, image_height=48, n_points=1024)

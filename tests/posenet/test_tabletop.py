@@ -10,7 +10,7 @@ import pytest
 
 from data.conventions import CATEGORY_IDS, MUG_CLASS_ID, look_at_opencv
 from data.rotations import vector_angle_deg
-from posenet.tabletop import TabletopPrior, apply_tabletop_prior, refine_mug_handles, rotation_taking
+from posenet.tabletop import TabletopPrior, apply_tabletop_prior, refine_on_pixels, rotation_taking
 from posenet.voting import VotedInstance, VotingConfig, with_tabletop
 
 UP = np.array([0.0, 0.0, 1.0])
@@ -19,6 +19,8 @@ T_WC = look_at_opencv(EYE, (0.0, 0.0, 0.0))
 R_CW, t_CW = T_WC[:3, :3].T, -T_WC[:3, :3].T @ T_WC[:3, 3]
 
 RADIUS, HEIGHT, REACH = 0.04, 0.09, 0.025  # mug body radius, height, handle reach (metres)
+# These synthetic points lie on the true surfaces: no sensor gain, the fit is the truth.
+EXACT = TabletopPrior(radius_gain=(), reach_gain=1.0)
 
 
 def to_camera(p_world: np.ndarray) -> np.ndarray:
@@ -92,15 +94,18 @@ def test_a_tilted_mug_turned_upright_points_at_its_seen_handle(handle_yaw_deg):
     yaw = math.radians(handle_yaw_deg)
     xyz, labels, idx = sample(mug_points(axis_xy, yaw, True, rng), MUG_CLASS_ID, rng)
     sRT, scales = mug_box(axis_xy, yaw + math.radians(100.0), tilt_deg=12.0)  # wrong yaw, leaning
-    (out,) = apply_tabletop_prior([instance(MUG_CLASS_ID, sRT, scales, idx)], xyz, labels, TabletopPrior())
+    (out,) = apply_tabletop_prior([instance(MUG_CLASS_ID, sRT, scales, idx)], xyz, labels, EXACT)
     axes = world_axes(out.sRT)
     assert vector_angle_deg(axes[:, 1], UP) < 1.0
     assert vector_angle_deg(axes[:, 0], np.array([math.cos(yaw), math.sin(yaw), 0.0])) < 10.0
     truth, _ = mug_box(axis_xy, yaw)
     assert np.linalg.norm(world_centre(out.sRT) - world_centre(truth)) < 0.006
     np.testing.assert_allclose(out.scales * np.linalg.norm(out.sRT[:3, 0]),
-                               scales * np.linalg.norm(sRT[:3, 0]), rtol=0.05)  # extents kept
+                               scales * np.linalg.norm(sRT[:3, 0]), rtol=0.06)  # the true extents (a band
+    # that holds handle points fits a little wide)
     assert out.score == 0.9 and out.point_indices is idx
+    assert out.table is not None and abs(out.table[:3] @ out.sRT[:3, 3] + out.table[3]) == pytest.approx(HEIGHT / 2,
+                                                                                                        abs=0.003)
 
 
 def test_a_mug_whose_handle_is_hidden_gets_it_behind_the_body():
@@ -108,7 +113,7 @@ def test_a_mug_whose_handle_is_hidden_gets_it_behind_the_body():
     axis_xy = np.array([0.0, 0.05])
     xyz, labels, idx = sample(mug_points(axis_xy, 0.0, False, rng), MUG_CLASS_ID, rng)
     sRT, scales = mug_box(axis_xy, math.radians(-90.0))  # handle toward the camera: wrong
-    (out,) = apply_tabletop_prior([instance(MUG_CLASS_ID, sRT, scales, idx)], xyz, labels, TabletopPrior())
+    (out,) = apply_tabletop_prior([instance(MUG_CLASS_ID, sRT, scales, idx)], xyz, labels, EXACT)
     away = np.array([axis_xy[0], axis_xy[1], 0.0]) - np.array([EYE[0], EYE[1], 0.0])
     assert vector_angle_deg(world_axes(out.sRT)[:, 0], away) < 5.0
 
@@ -121,7 +126,7 @@ def test_a_box_leaning_past_the_limit_is_left_as_voted_and_inputs_are_not_change
     inst = instance(MUG_CLASS_ID, sRT, scales, idx)
     before = sRT.copy()
     (out,) = apply_tabletop_prior([inst], xyz, labels, TabletopPrior(max_tilt_deg=30.0))
-    assert out is inst
+    assert out is inst and out.table is None
     (turned,) = apply_tabletop_prior([inst], xyz, labels, TabletopPrior(max_tilt_deg=60.0))
     assert vector_angle_deg(world_axes(turned.sRT)[:, 1], UP) < 1.0
     np.testing.assert_array_equal(inst.sRT, before)
@@ -142,7 +147,7 @@ def test_a_bottle_stands_on_the_table_and_is_as_tall_as_its_top_points():
     sRT[:3, :3] = s * (R_CW @ rotation_taking(UP, np.array([0.1, 0.0, 1.0]) / math.hypot(0.1, 1.0))
                        @ np.stack([[1, 0, 0], UP, [0, -1, 0]], axis=1))
     sRT[:3, 3] = to_camera(np.array([0.0, 0.0, 0.095]))
-    (out,) = apply_tabletop_prior([instance(bottle, sRT, extents / s, idx)], xyz, labels, TabletopPrior())
+    (out,) = apply_tabletop_prior([instance(bottle, sRT, extents / s, idx)], xyz, labels, EXACT)
     ext = out.scales * np.linalg.norm(out.sRT[:3, 0])
     assert ext[1] == pytest.approx(np.quantile(pts[:, 2], 0.98), abs=0.003)
     assert world_centre(out.sRT)[2] == pytest.approx(ext[1] / 2, abs=0.002)
@@ -164,7 +169,7 @@ def test_the_voting_config_carries_the_prior_through_a_bundle_dict():
     assert cfg.tabletop == TabletopPrior(max_tilt_deg=20.0)
     assert VotingConfig(**asdict(cfg)) == cfg
     assert with_tabletop(VotingConfig(), "on").tabletop == TabletopPrior()
-    assert with_tabletop(cfg, "on").tabletop == cfg.tabletop
+    assert with_tabletop(cfg, "on").tabletop == TabletopPrior()  # "on": this package's defaults
     assert with_tabletop(cfg, "off").tabletop is None
     assert with_tabletop(cfg, "bundle") is cfg
     with pytest.raises(ValueError, match="tabletop"):
@@ -173,28 +178,98 @@ def test_the_voting_config_carries_the_prior_through_a_bundle_dict():
         VotingConfig(tabletop={"max_tilt_deg": 0.0})
     with pytest.raises(TypeError):
         VotingConfig(tabletop={"max_tilt": 20.0})
+    gains = TabletopPrior(radius_gain={"can": 1.2, "bowl": 1.1})
+    assert gains.gain_of(CATEGORY_IDS["can"]) == 1.2 and gains.gain_of(MUG_CLASS_ID) == 1.0
+    assert TabletopPrior(**asdict(gains)) == gains  # stored as (name, gain) pairs, as a bundle does
+    with pytest.raises(ValueError, match="radius_gain"):
+        TabletopPrior(radius_gain={"cup": 1.1})
 
 
 def test_full_resolution_points_find_the_handle_the_sample_missed():
     """The sample shows no handle (the mug is turned away from the camera); the dense
-    points of the same mug do, and :func:`refine_mug_handles` turns the box to them."""
+    points of the same mug do, and :func:`refine_on_pixels` turns the box to them."""
     rng = np.random.default_rng(6)
     axis_xy = np.array([0.02, 0.0])
     yaw = math.radians(35.0)
     xyz, labels, idx = sample(mug_points(axis_xy, yaw, False, rng), MUG_CLASS_ID, rng)
     sRT, scales = mug_box(axis_xy, yaw + math.radians(120.0))
-    (upright,) = apply_tabletop_prior([instance(MUG_CLASS_ID, sRT, scales, idx)], xyz, labels, TabletopPrior())
+    (upright,) = apply_tabletop_prior([instance(MUG_CLASS_ID, sRT, scales, idx)], xyz, labels, EXACT)
     handle_dir = np.array([math.cos(yaw), math.sin(yaw), 0.0])
     assert vector_angle_deg(world_axes(upright.sRT)[:, 0], handle_dir) > 30.0
     dense = to_camera(np.vstack([mug_points(axis_xy, yaw, True, rng) for _ in range(3)]))
-    (turned,) = refine_mug_handles([upright], [dense], TabletopPrior())
+    (turned,) = refine_on_pixels([upright], [dense], EXACT)
     assert vector_angle_deg(world_axes(turned.sRT)[:, 0], handle_dir) < 10.0
     assert vector_angle_deg(world_axes(turned.sRT)[:, 1], UP) < 1.0
     truth, _ = mug_box(axis_xy, yaw)
     assert np.linalg.norm(world_centre(turned.sRT) - world_centre(truth)) < 0.008
-    # Too few dense points, or not a mug: returned as they are.
-    assert refine_mug_handles([upright], [dense[:5]], TabletopPrior())[0] is upright
-    bowl = instance(CATEGORY_IDS["bowl"], upright.sRT, upright.scales, idx)
-    assert refine_mug_handles([bowl], [dense], TabletopPrior())[0] is bowl
+    # Too few dense points, or a box the prior did not set on the table: returned as they are.
+    assert refine_on_pixels([upright], [dense[:5]], EXACT)[0] is upright
+    voted = instance(MUG_CLASS_ID, sRT, scales, idx)
+    assert refine_on_pixels([voted], [dense], EXACT)[0] is voted
     with pytest.raises(ValueError, match="point sets"):
-        refine_mug_handles([upright], [], TabletopPrior())
+        refine_on_pixels([upright], [], EXACT)
+
+
+def can_points(axis_xy: np.ndarray, radius: float, height: float, rng: np.random.Generator,
+               neck: tuple[float, float] | None = None) -> np.ndarray:
+    """World points of an upright cylinder's side facing the camera; with ``neck`` = (radius,
+    from height) a bottle's narrower neck above that height."""
+    a = rng.uniform(0, 2 * math.pi, 4000)
+    z = rng.uniform(0.0, height, 4000)
+    r = np.full_like(z, radius) if neck is None else np.where(z > neck[1], neck[0], radius)
+    p = np.column_stack([axis_xy[0] + r * np.cos(a), axis_xy[1] + r * np.sin(a), z])
+    normal = np.column_stack([np.cos(a), np.sin(a), np.zeros_like(a)])
+    return p[np.einsum("ij,ij->i", normal, EYE - p) > 0][:200]
+
+
+def upright_box_world(axis_xy: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+    extents = np.array([width, height, width])
+    s = float(np.linalg.norm(extents))
+    sRT = np.eye(4)
+    sRT[:3, :3] = s * (R_CW @ np.stack([[1.0, 0, 0], UP, [0, -1.0, 0]], axis=1))
+    sRT[:3, 3] = to_camera(np.array([axis_xy[0], axis_xy[1], height / 2]))
+    return sRT, extents / s
+
+
+@pytest.mark.parametrize("neck", [None, (0.012, 0.14)])
+def test_a_narrow_off_centre_box_gets_the_width_and_axis_of_its_points(neck):
+    """A can (or a bottle, whose neck is narrower than its body) voted 25 % too narrow and
+    1.5 cm off its axis takes the widest radius and the axis of the points it holds."""
+    rng = np.random.default_rng(7)
+    axis_xy, radius, height = np.array([0.01, 0.03]), 0.033, 0.2
+    class_id = CATEGORY_IDS["can" if neck is None else "bottle"]
+    xyz, labels, idx = sample(can_points(axis_xy, radius, height, rng, neck), class_id, rng)
+    sRT, scales = upright_box_world(axis_xy + np.array([0.015, 0.0]), 0.75 * 2 * radius, height)
+    (out,) = apply_tabletop_prior([instance(class_id, sRT, scales, idx)], xyz, labels, EXACT)
+    ext = out.scales * np.linalg.norm(out.sRT[:3, 0])
+    assert ext[0] == pytest.approx(2 * radius, rel=0.03) and ext[2] == pytest.approx(2 * radius, rel=0.03)
+    assert np.linalg.norm(world_centre(out.sRT)[:2] - axis_xy) < 0.002
+    # No fit: the voted width stays; a fit that goes past radius_range of the voted width, too.
+    for prior in (TabletopPrior(fit_body=False), TabletopPrior(radius_range=(0.9, 1.1))):
+        (kept,) = apply_tabletop_prior([instance(class_id, sRT, scales, idx)], xyz, labels, prior)
+        assert kept.scales * np.linalg.norm(kept.sRT[:3, 0]) == pytest.approx(scales * np.linalg.norm(sRT[:3, 0]))
+
+
+def test_the_radius_gain_widens_the_body_and_moves_its_axis_away_from_the_camera():
+    """The gain stands for the sensor's rounded-off silhouettes: radius times the class's
+    gain, the axis pushed back along the line of sight (in the table plane) by
+    ``axis_shift_gain`` times the radius added."""
+    rng = np.random.default_rng(8)
+    axis_xy, radius, height = np.array([0.0, 0.0]), 0.03, 0.12
+    can = CATEGORY_IDS["can"]
+    xyz, labels, idx = sample(can_points(axis_xy, radius, height, rng), can, rng)
+    sRT, scales = upright_box_world(axis_xy, 2 * radius, height)
+    prior = TabletopPrior(radius_gain={"can": 1.1}, axis_shift_gain=2.0)
+    (out,) = apply_tabletop_prior([instance(can, sRT, scales, idx)], xyz, labels, prior)
+    ext = out.scales * np.linalg.norm(out.sRT[:3, 0])
+    assert ext[2] == pytest.approx(1.1 * 2 * radius, rel=0.02)
+    back = np.array([0.0, 1.0])  # the camera looks along +y (world) at the origin
+    shift = world_centre(out.sRT)[:2] - axis_xy
+    in_plane = math.cos(math.radians(45.0))  # the camera is 45 deg above the table
+    assert shift @ back == pytest.approx(2.0 * 0.1 * radius * in_plane, abs=0.001)
+    assert abs(shift[0]) < 0.0015
+    # The pixel pass fits the same surface again: the gain is applied to its fit once, not twice.
+    pixels = to_camera(np.vstack([can_points(axis_xy, radius, height, rng) for _ in range(4)]))
+    (again,) = refine_on_pixels([out], [pixels], prior)
+    assert again.scales * np.linalg.norm(again.sRT[:3, 0]) == pytest.approx(ext, rel=0.02)
+    assert np.linalg.norm(world_centre(again.sRT) - world_centre(out.sRT)) < 0.0015
