@@ -270,3 +270,34 @@ def test_mismatched_input_size_is_refused(tiny_dataset):
     trainer = L.Trainer(accelerator="cpu", fast_dev_run=True, logger=False)
     with pytest.raises(ValueError, match=r"image_size \(80, 60\).*\(160, 120\)"):
         trainer.fit(module, dm)
+
+
+def test_with_the_tabletop_prior_vote_refits_the_boxes_on_the_xyz_map_pixels():
+    """``PoseModule.vote`` (val/test/predict): the voting and its prior on the sample, then
+    :func:`refine_on_pixels` on each detection's pixels of the batch's ``xyz_map``, as
+    ``Predictor`` does with the full-resolution depth; without the prior it is the voting."""
+    from posenet.pixels import detection_pixels
+    from posenet.tabletop import TabletopPrior, refine_on_pixels
+
+    batch = synthetic_box_batch(2, 48, 64, 1024, n_objects=4, seed=3)
+    outputs = gt_outputs(batch, noise=0.002)
+    prior = TabletopPrior(max_tilt_deg=90.0, radius_gain=())  # every box stands on the background plane
+    module = PoseModule(network=TINY, voting=VotingConfig(tabletop=prior))
+    got = module.vote(outputs, batch)
+    sampled = vote_poses(outputs, batch["cloud"], module.voting)
+    assert sum(v.table is not None for frame in sampled for v in frame) >= 4
+    changed = 0
+    for b in range(2):
+        depth = batch["xyz_map"][b, 2].numpy()
+        K = batch["intrinsics"][b].double().numpy()
+        pixels = detection_pixels(depth, K, batch["cloud"][b, :, :3].double().numpy(), sampled[b], module.input_config)
+        assert all(len(p) > len(v.point_indices) for p, v in zip(pixels, sampled[b], strict=True))
+        want = refine_on_pixels(sampled[b], pixels, prior)
+        assert len(got[b]) == len(want)
+        for g, w, s in zip(got[b], want, sampled[b], strict=True):
+            np.testing.assert_allclose(g.sRT, w.sRT)
+            changed += not np.allclose(g.sRT, s.sRT)
+    assert changed > 0
+    plain = PoseModule(network=TINY).vote(outputs, batch)
+    for p, v in zip(plain, vote_poses(outputs, batch["cloud"], VotingConfig()), strict=True):
+        assert [d.sRT.tolist() for d in p] == [d.sRT.tolist() for d in v]
