@@ -84,6 +84,8 @@ class TabletopPrior:
         radius_range: a fitted widest radius outside these factors of half the box's z
             extent is not used (the fit went astray).
         fit_body: fit each upright box's axis and width to its points (step 3).
+        body_classes: the categories that are bodies of revolution (the others, a laptop or
+            a camera, keep their voted width and axis).
         body_bands: equal height bands of the body fit, each with its own radius.
         body_min_band_points: fewest points of a band that gets a radius.
         body_passes: fits, each on the points within ``body_trim`` loss scales of the last.
@@ -118,6 +120,7 @@ class TabletopPrior:
     radius_range: tuple[float, float] = (0.5, 2.0)
     handle_heights: tuple[float, float] = (0.1, 1.02)
     fit_body: bool = True
+    body_classes: tuple[str, ...] = ("bottle", "bowl", "can", "mug")
     body_bands: int = 6
     body_min_band_points: int = 4
     body_passes: int = 3
@@ -140,6 +143,10 @@ class TabletopPrior:
             if name not in CATEGORY_IDS or not g > 0:
                 raise ValueError(f"TabletopPrior: radius_gain needs category names and gains > 0, got {name!r}: {g}")
         object.__setattr__(self, "radius_gain", gains)
+        object.__setattr__(self, "body_classes", tuple(str(c) for c in self.body_classes))
+        unknown = [c for c in self.body_classes if c not in CATEGORY_IDS]
+        if unknown:
+            raise ValueError(f"TabletopPrior: body_classes must be category names, got {unknown}")
         for name in ("axis_shift_gain", "reach_gain"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"TabletopPrior: {name} must be >= 0, got {getattr(self, name)}")
@@ -154,6 +161,10 @@ class TabletopPrior:
         q = self.height_quantile
         if q is not None and not 0.0 < q <= 1.0:
             raise ValueError(f"TabletopPrior: height_quantile must be in (0, 1] or None, got {q}")
+
+    def fits_body(self, class_id: int) -> bool:
+        """Whether the body fit (step 3) applies to a class id."""
+        return self.fit_body and CATEGORY_NAMES.get(int(class_id), "") in self.body_classes
 
     def gain_of(self, class_id: int) -> float:
         """The ``radius_gain`` of a class id (1 for a class it does not name)."""
@@ -420,7 +431,7 @@ def apply_tabletop_prior(instances: Sequence, xyz: np.ndarray, labels: np.ndarra
         body = body_of(*up, inst.class_id)
         body = replace(body, reach=prior.reach_gain * body.reach)
         own = points[~inside_any_box(points, [o for o in instances if o is not inst], -prior.handle_margin)]
-        fitted = fitted_body(body, own, prior) if prior.fit_body else None
+        fitted = fitted_body(body, own, prior) if prior.fits_body(inst.class_id) else None
         if fitted is not None:
             body = fitted
         if inst.class_id == MUG_CLASS_ID:
@@ -459,7 +470,7 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
         pts = np.asarray(pts, dtype=np.float64)
         pts = pts[~inside_any_box(pts, [o for j, o in enumerate(instances) if j != k], -prior.handle_margin)]
         body = body_of(inst.sRT, inst.scales, inst.class_id)
-        fitted = fitted_body(body, pts, dense) if prior.fit_body else None
+        fitted = fitted_body(body, pts, dense) if prior.fits_body(inst.class_id) else None
         if fitted is not None:
             body = fitted
         if inst.class_id == MUG_CLASS_ID:

@@ -273,3 +273,19 @@ def test_the_radius_gain_widens_the_body_and_moves_its_axis_away_from_the_camera
     (again,) = refine_on_pixels([out], [pixels], prior)
     assert again.scales * np.linalg.norm(again.sRT[:3, 0]) == pytest.approx(ext, rel=0.02)
     assert np.linalg.norm(world_centre(again.sRT) - world_centre(out.sRT)) < 0.0015
+
+
+def test_the_body_fit_is_for_bodies_of_revolution_only():
+    """A laptop (or any class not in ``body_classes``) set upright keeps its voted width."""
+    rng = np.random.default_rng(9)
+    axis_xy, radius, height = np.array([0.0, 0.02]), 0.03, 0.1
+    laptop = CATEGORY_IDS["laptop"]
+    xyz, labels, idx = sample(can_points(axis_xy, radius, height, rng), laptop, rng)
+    sRT, scales = upright_box_world(axis_xy, 0.75 * 2 * radius, height)
+    (out,) = apply_tabletop_prior([instance(laptop, sRT, scales, idx)], xyz, labels, EXACT)
+    assert out.table is not None
+    ext = out.scales * np.linalg.norm(out.sRT[:3, 0])
+    assert ext[[0, 2]] == pytest.approx(0.75 * 2 * radius)
+    assert EXACT.fits_body(CATEGORY_IDS["can"]) and not EXACT.fits_body(laptop)
+    with pytest.raises(ValueError, match="body_classes"):
+        TabletopPrior(body_classes=("cup",))
