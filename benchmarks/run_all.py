@@ -84,8 +84,9 @@ SECTIONS: tuple[Section, ...] = (
             ("--scenes", "30", "--variants",
              "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine,planes-ffb6d,planes",
              "--bundle", SHIPPED, "--result", "benchmarks/results/twin_grasp_30.md"), long=True),
-    # The shipped bundle with its tabletop prior (format 1.1): the network's twins again, the
-    # section above keeping the prior-off bundle's rows (cache key 820c4e0b) and the plane baselines.
+    # The shipped bundle with its tabletop prior: the network's twins again, the section above
+    # keeping the prior-off bundle's rows (cache key 820c4e0b) and the plane baselines. Its
+    # latest run is of the format-1.1 bundle (first prior, key b5ded0b4; see its section).
     Section("twin_grasp_30_tabletop", "benchmarks.bench_twin_grasp",
             ("--scenes", "30", "--variants",
              "ffb6d+refine+recover+cover,ffb6d-all+refine+recover+cover,ffb6d+refine",

@@ -77,6 +77,8 @@ class TabletopPrior:
         dense_handle_min_points: the same for the search among full-resolution points
             (:func:`refine_on_pixels`).
         handle_window_deg: half-width of the azimuth window that gathers a handle's points.
+        handle_heights: a handle's points lie between these fractions of the box's height
+            above the table (clear of the base; from above, the handle's top is at the rim).
         reach_factor: the handle's points lie up to this many times the box's handle reach
             (x extent minus z extent) beyond the body (voted x extents run short).
         beyond_m: how far past the handle's reach points count against an azimuth.
@@ -155,6 +157,9 @@ class TabletopPrior:
             if getattr(self, name) < 1:
                 raise ValueError(f"TabletopPrior: {name} must be >= 1, got {getattr(self, name)}")
         object.__setattr__(self, "radius_range", tuple(float(v) for v in self.radius_range))
+        object.__setattr__(self, "handle_heights", tuple(float(v) for v in self.handle_heights))
+        if len(self.handle_heights) != 2 or not 0.0 <= self.handle_heights[0] < self.handle_heights[1]:
+            raise ValueError(f"TabletopPrior: handle_heights must be (lo, hi) with 0 <= lo < hi, got {self.handle_heights}")
         lo, hi = self.radius_range
         if not 0.0 < lo <= 1.0 <= hi:
             raise ValueError(f"TabletopPrior: radius_range must be (lo, hi) with 0 < lo <= 1 <= hi, got {self.radius_range}")

@@ -183,6 +183,9 @@ def test_the_voting_config_carries_the_prior_through_a_bundle_dict():
     assert TabletopPrior(**asdict(gains)) == gains  # stored as (name, gain) pairs, as a bundle does
     with pytest.raises(ValueError, match="radius_gain"):
         TabletopPrior(radius_gain={"cup": 1.1})
+    assert TabletopPrior(**{**asdict(TabletopPrior()), "handle_heights": [0.1, 1.02]}) == TabletopPrior()  # lists
+    with pytest.raises(ValueError, match="handle_heights"):
+        TabletopPrior(handle_heights=(0.5, 0.2))
 
 
 def test_full_resolution_points_find_the_handle_the_sample_missed():
