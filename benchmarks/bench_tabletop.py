@@ -13,7 +13,8 @@ Each mode runs the bundle over every test frame (``cache/datasets/bench/test``: 
 boxes set upright on the RANSAC table plane, their height bounded by their points, their
 axis and width fitted to their points, and each mug's yaw from its handle's points (the
 network's point sample, then the full-resolution depth). Per-frame results go to ``outputs/tabletop/<name>/<mode>/<scene>__<view>.json``
-(an interrupted run resumes; ``python -m benchmarks.bench_views --results`` reads them).
+(an interrupted run resumes; a folder with results of other weights or prior settings is
+refused; ``python -m benchmarks.bench_views --results`` reads them).
 
 Writes ``benchmarks/results/posenet_<name>_tabletop.md`` and ``.json``: the "on" figures as
 ``{"exact": {"pred": {...}}, "nocs": {"pred": {...}}}`` in percent (the shape of
@@ -48,6 +49,40 @@ def frame_file(out: Path, image_id: str) -> Path:
     """``<scene>__<view>.json`` under ``out`` for a frame id ``<scene>/<view>``."""
     scene, view = image_id.rsplit("/", 1)
     return out / f"{scene}__{view}.json"
+
+
+MARKER = "weights.sha1"
+
+
+def weights_digest(state_dict) -> str:
+    """SHA-1 of a bundle's weights (names, shapes and bytes, in name order): what the
+    per-frame results of a folder depend on besides the voting settings."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for name in sorted(state_dict):
+        t = state_dict[name].detach().cpu().contiguous()
+        h.update(name.encode())
+        h.update(str(tuple(t.shape)).encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+def claim_folder(out: Path, tag: str) -> None:
+    """Make ``out`` the results folder of ``tag`` (the weights' digest and the prior's
+    settings): refuse one that holds results of something else, or results with no tag (an
+    interrupted run resumes only on the same weights and settings)."""
+    marker = out / MARKER
+    held = any(out.glob("*.json")) if out.is_dir() else False
+    if marker.is_file():
+        if marker.read_text().strip() != tag:
+            raise SystemExit(f"error: {out} holds results of other weights or prior settings ({marker}); "
+                             "remove the folder or give another --out")
+    elif held:
+        raise SystemExit(f"error: {out} holds results without {MARKER} (of unknown weights); "
+                         "remove the folder or give another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    marker.write_text(tag + "\n")
 
 
 def run_mode(predictor, frames, out: Path) -> tuple[float, int]:
@@ -117,12 +152,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out_root = args.out or Path("outputs/tabletop") / args.name
     predictor = Predictor.from_checkpoint(args.bundle)
+    weights = weights_digest(predictor.network.state_dict())
     bundle_voting = predictor.voting
     table: dict[str, dict[str, dict[str, float]]] = {}
     speed: dict[str, float] = {}
     n_frames = 0
     for mode in MODES:
         predictor.voting = with_tabletop(bundle_voting, mode)
+        prior = predictor.voting.tabletop
+        claim_folder(out_root / mode, f"{weights}\n{prior!r}")
         speed[mode], _ = run_mode(predictor, frames, out_root / mode)
         table[mode], n_frames = figures(out_root / mode)
 
