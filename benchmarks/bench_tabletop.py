@@ -36,7 +36,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from benchmarks.harness import cpu_model, write_section  # noqa: E402
+from benchmarks.harness import cpu_model, load_predictor_and_frames, write_section  # noqa: E402
 from benchmarks.train_tiny import COLUMNS, JSON_KEYS, THESIS_SAPIEN  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -137,21 +137,14 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import torch
 
-    from data.datasets import FrameDataset
-    from posenet.predictor import Predictor
     from posenet.voting import with_tabletop
 
     torch.set_num_threads(args.threads)
-    if not args.bundle.is_file():
-        print(f"error: no bundle at {args.bundle}", file=sys.stderr)
+    loaded = load_predictor_and_frames(args.bundle, args.frames)
+    if loaded is None:
         return 2
-    try:
-        frames = FrameDataset(args.frames, load_coord=False)
-    except (FileNotFoundError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    predictor, frames = loaded
     out_root = args.out or Path("outputs/tabletop") / args.name
-    predictor = Predictor.from_checkpoint(args.bundle)
     weights = weights_digest(predictor.network.state_dict())
     bundle_voting = predictor.voting
     table: dict[str, dict[str, dict[str, float]]] = {}

@@ -32,7 +32,7 @@ import sys  # noqa: E402
 from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-from benchmarks.harness import cpu_model, write_section  # noqa: E402
+from benchmarks.harness import cpu_model, load_predictor_and_frames, write_section  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
@@ -55,21 +55,14 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from data.conventions import CATEGORY_NAMES, MUG_CLASS_ID, is_symmetric
-    from data.datasets import FrameDataset
     from posenet.diagnostics import best_match, metric_extents
-    from posenet.predictor import Predictor
     from posenet.tabletop import TabletopPrior
 
     torch.set_num_threads(args.threads)
-    if not args.bundle.is_file():
-        print(f"error: no bundle at {args.bundle}", file=sys.stderr)
+    loaded = load_predictor_and_frames(args.bundle, args.frames)
+    if loaded is None:
         return 2
-    try:
-        frames = FrameDataset(args.frames, load_coord=False)
-    except (FileNotFoundError, ValueError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    predictor = Predictor.from_checkpoint(args.bundle)
+    predictor, frames = loaded
     base = predictor.voting.tabletop or TabletopPrior()
     predictor.voting = replace(predictor.voting, tabletop=replace(base, radius_gain=(), axis_shift_gain=0.0,
                                                                   reach_gain=1.0))

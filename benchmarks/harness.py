@@ -140,3 +140,21 @@ def write_section(path: str | os.PathLike[str], text: str, figures: dict[str, An
     write_text_atomic(path.with_suffix(".json"), json.dumps(payload, indent=1, default=str) + "\n")
     write_text_atomic(path, body)
     return path
+
+
+def load_predictor_and_frames(bundle: Path, frames: Path) -> tuple[Any, Any] | None:
+    """``(Predictor, FrameDataset)`` of an exported ``bundle`` and a folder of ``frames`` (NOCS
+    layout and sidecars, no NOCS maps loaded), or None after printing to stderr why not (no
+    bundle there, or a folder that is not a frame set): a benchmark then exits with 2."""
+    from data.datasets import FrameDataset
+    from posenet.predictor import Predictor
+
+    if not Path(bundle).is_file():
+        print(f"error: no bundle at {bundle}", file=sys.stderr)
+        return None
+    try:
+        dataset = FrameDataset(frames, load_coord=False)
+    except (FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return None
+    return Predictor.from_checkpoint(bundle), dataset
