@@ -6,12 +6,13 @@ classes, clustering rounds and the few instances):
 1. **Classes.** ``argmax`` of the segmentation logits (or given ground-truth labels, the
    thesis's "GTseg" rows). Background (0) is skipped.
 2. **Instances.** Each point of class ``c`` votes for its object centre,
-   ``vote = xyz - ctr_offset``. Mean shift with a Gaussian kernel (``bandwidth``, 0.04 m
-   as FFB6D) runs from up to ``max_seeds`` seeds drawn from the votes; the modes are
-   merged greedily by density (modes closer than ``merge_radius`` are one instance), and
-   each point joins its nearest mode if within ``assign_radius``. Points left unassigned
-   seed another round (``max_rounds``), so small objects are not missed when seeds are
-   sub-sampled. With ground-truth instance labels this step is replaced by them.
+   ``vote = xyz - ctr_offset``. Mean shift with a Gaussian kernel (``bandwidth``, 0.03 m;
+   FFB6D's 0.04 merged mugs that touch, seen from above) runs from up to ``max_seeds``
+   seeds drawn from the votes; the modes are merged greedily by density (modes closer than
+   ``merge_radius`` are one instance), and each point joins its nearest mode if within
+   ``assign_radius``. Points left unassigned seed another round (``max_rounds``), so small
+   objects are not missed when seeds are sub-sampled. With ground-truth instance labels
+   this step is replaced by them.
 3. **Corners.** For each instance, each of the 8 corners gets the votes
    ``xyz - kp_offset[k]`` of the instance's points; mean shift from up to
    ``corner_seeds`` seeds, and the densest mode is the corner.
@@ -79,9 +80,9 @@ class VotingConfig:
             read as :class:`~posenet.tabletop.TabletopPrior` fields.
     """
 
-    bandwidth: float = 0.04
+    bandwidth: float = 0.03
     corner_bandwidth: float | None = None
-    assign_radius: float = 0.08
+    assign_radius: float = 0.06
     merge_radius: float | None = None
     max_seeds: int = 256
     corner_seeds: int = 32

@@ -49,7 +49,8 @@ model:
   focal_gamma: 2.0
   class_weights: null
   voting:
-    bandwidth: 0.04
+    bandwidth: 0.03          # centre mean shift; 0.04 (FFB6D) merged touching mugs seen from above
+    assign_radius: 0.06
   eval_class_ids: [1, 2, 4, 6]
   eval_iou_modes: [exact, nocs]
   eval_gtseg: true

@@ -68,7 +68,8 @@ model:
   class_weights: inverse_frequency   # mugs are 55 % of the objects; background most of the points
   class_weight_power: 0.5
   voting:
-    bandwidth: 0.04
+    bandwidth: 0.03          # centre mean shift; 0.04 (FFB6D) merged touching mugs seen from above
+    assign_radius: 0.06
     tabletop: {}             # the tabletop prior (posenet/tabletop.py): boxes upright on the fitted table,
                              # axis and width fitted to their points, a mug's yaw from its handle's
                              # points; every field at its default (a checkpoint keeps the settings it

@@ -16,6 +16,7 @@ from posenet.voting import (
     DroppedInstance,
     VotedInstance,
     VotingConfig,
+    cluster_centre_votes,
     fit_boxes_to_corners,
     mean_shift,
     vote_poses,
@@ -259,3 +260,20 @@ def test_empty_frames_and_input_validation() -> None:
         vote_poses({k: v for k, v in outputs.items() if k != "seg_logits"}, batch["cloud"])
     with pytest.raises(ValueError, match="bandwidth"):
         VotingConfig(bandwidth=0.0)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_two_touching_mugs_are_two_instances(seed: int) -> None:
+    """Two mugs of 4 cm radius side by side (centres 8 cm apart), whose centre votes scatter
+    1.5 cm as a CPU-trained network's do, are two instances with the default bandwidth; the
+    0.04 m of FFB6D merged them into one (behind many of the top-down view's wrong mug
+    boxes)."""
+    g = torch.Generator().manual_seed(seed)
+    votes = torch.cat([0.015 * torch.randn(80, 3, generator=g),
+                       0.015 * torch.randn(80, 3, generator=g) + torch.tensor([0.08, 0.0, 0.0])])
+    modes, assign = cluster_centre_votes(votes, VotingConfig())
+    assert modes.shape[0] == 2
+    first = assign[:80].mode().values
+    assert (assign[:80] == first).float().mean() > 0.9 and (assign[80:] == 1 - first).float().mean() > 0.9
+    merged, _ = cluster_centre_votes(votes, VotingConfig(bandwidth=0.04, assign_radius=0.08))
+    assert merged.shape[0] == 1
