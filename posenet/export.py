@@ -6,7 +6,7 @@ dicts only: loading it runs no code)::
 
     {
       "format": "tabletop-twin/ffb6d-8obb-bundle",   # BUNDLE_FORMAT
-      "format_version": "1.2",                       # BUNDLE_FORMAT_VERSION (major.minor)
+      "format_version": "1.3",                       # BUNDLE_FORMAT_VERSION (major.minor)
       "package_version": "0.1.0",                    # tabletop-twin that wrote it
       "network": {...},        # FFB6DConfig.to_dict()
       "inputs": {"image_size": [w, h], "n_points": n, "min_depth": m, "max_depth": m},
@@ -23,6 +23,7 @@ Examples::
 
     python -m posenet export --ckpt outputs/posenet/tiny/checkpoints/last.ckpt --out model.pt
     python -m posenet export --bundle old.pt --tabletop on --out model.pt   # same weights, prior on
+    python -m posenet export --bundle old.pt --voting bandwidth=0.03 --out model.pt
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import argparse
 import os
 import sys
 from collections.abc import Mapping
-from dataclasses import asdict, fields
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -224,6 +225,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tabletop", choices=TABLETOP_CHOICES, default="bundle",
                         help="the tabletop prior in the voting settings (posenet.tabletop): as the source has it "
                              "(default), on (this version's default settings) or off")
+    parser.add_argument("--voting", action="append", default=[], metavar="FIELD=VALUE",
+                        help="set one voting setting (posenet.voting.VotingConfig, e.g. bandwidth=0.03; "
+                             "repeatable; 'none' for None); the weights stay as they are")
 
 
 def with_voting_tabletop(bundle: Mapping[str, Any], choice: str, source: str) -> dict[str, Any]:
@@ -233,14 +237,55 @@ def with_voting_tabletop(bundle: Mapping[str, Any], choice: str, source: str) ->
     return {**bundle, "voting": voting_dict(voting), "format_version": BUNDLE_FORMAT_VERSION}
 
 
+def parse_voting_settings(items: list[str]) -> dict[str, Any]:
+    """``{field: value}`` of ``FIELD=VALUE`` strings naming :class:`VotingConfig` fields
+    (not ``tabletop``, which ``--tabletop`` sets): ``none`` is None, ``true``/``false`` a
+    bool, a number with ``.`` or ``e`` a float, else an int; raises ValueError naming the
+    item at fault."""
+    known = {f.name for f in fields(VotingConfig)} - {"tabletop"}
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name, text = name.strip(), text.strip()
+        if not sep or name not in known:
+            raise ValueError(f"--voting {item!r}: expected FIELD=VALUE with FIELD one of {sorted(known)}")
+        low = text.lower()
+        try:
+            if low == "none":
+                value: Any = None
+            elif low in ("true", "false"):
+                value = low == "true"
+            elif any(ch in low for ch in ".e"):
+                value = float(text)
+            else:
+                value = int(text)
+        except ValueError:
+            raise ValueError(f"--voting {item!r}: {text!r} is not a number, true/false or none") from None
+        out[name] = value
+    return out
+
+
+def with_voting_settings(bundle: Mapping[str, Any], settings: Mapping[str, Any], source: str) -> dict[str, Any]:
+    """``bundle`` with the voting ``settings`` (VotingConfig fields) replaced, validated, in
+    this package's bundle format version."""
+    try:
+        voting = replace(_voting_config(bundle["voting"], source), **dict(settings))
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{source}: bad voting settings {dict(settings)}: {err}") from None
+    return {**bundle, "voting": voting_dict(voting), "format_version": BUNDLE_FORMAT_VERSION}
+
+
 def run(args: argparse.Namespace) -> int:
     try:
+        settings = parse_voting_settings(args.voting)
         if args.ckpt is not None:
             bundle = bundle_from_checkpoint(args.ckpt)
         else:
             bundle = load_bundle(args.bundle)
         if args.tabletop != "bundle" or args.ckpt is None:
             bundle = with_voting_tabletop(bundle, args.tabletop, str(args.ckpt or args.bundle))
+        if settings:
+            bundle = with_voting_settings(bundle, settings, str(args.ckpt or args.bundle))
         save_bundle(bundle, args.out)
     except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)

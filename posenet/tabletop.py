@@ -93,6 +93,11 @@ class TabletopPrior:
         body_passes: fits, each on the points within ``body_trim`` loss scales of the last.
         body_trim: see ``body_passes``.
         body_max_points: points of one body fit at most (an even stride over a depth image's).
+        body_min_height_m: pixels less than this high above the table take no part in the
+            body fit of the pixel pass (:func:`refine_on_pixels`): the table pixels that a
+            detection is given beside its body (each pixel takes the detection of its
+            nearest sampled point), and a mug's inside bottom seen from above, a disc that
+            no circle fits.
         dense_min_points: fewest full-resolution pixels for step 5.
         radius_gain: (category name, factor) pairs: the fitted radius times the factor. The
             defaults are the median true / fitted width on 155 frames of the benchmark's
@@ -128,10 +133,11 @@ class TabletopPrior:
     body_passes: int = 3
     body_trim: float = 2.0
     body_max_points: int = 800
+    body_min_height_m: float = 0.015
     dense_min_points: int = 10
-    radius_gain: tuple[tuple[str, float], ...] = (("bottle", 1.057), ("bowl", 1.068), ("can", 1.132), ("mug", 1.048))
+    radius_gain: tuple[tuple[str, float], ...] = (("bottle", 1.085), ("bowl", 1.067), ("can", 1.163), ("mug", 1.058))
     axis_shift_gain: float = 2.0
-    reach_gain: float = 1.378
+    reach_gain: float = 1.377
 
     def __post_init__(self) -> None:
         if not 0.0 < self.max_tilt_deg <= 90.0:
@@ -149,7 +155,7 @@ class TabletopPrior:
         unknown = [c for c in self.body_classes if c not in CATEGORY_IDS]
         if unknown:
             raise ValueError(f"TabletopPrior: body_classes must be category names, got {unknown}")
-        for name in ("axis_shift_gain", "reach_gain"):
+        for name in ("axis_shift_gain", "reach_gain", "body_min_height_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"TabletopPrior: {name} must be >= 0, got {getattr(self, name)}")
         for name in ("min_table_points", "handle_min_points", "dense_handle_min_points", "body_bands",
@@ -459,8 +465,9 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
     (each pixel takes the detection of its nearest sampled point,
     :func:`posenet.pixels.propagate_labels`), so that a neighbour's pixels and the
     depth's flying pixels at silhouettes stay out. A detection that the prior set on the
-    table (``table`` not None) with ``dense_min_points`` pixels is fitted again (the sensor
-    correction applies to the new fit, once; the handle's reach is kept); a mug is turned
+    table (``table`` not None) with ``dense_min_points`` pixels is fitted again, on its
+    pixels ``body_min_height_m`` or more above the table (the sensor correction applies to
+    the new fit, once; the handle's reach is kept); a mug is turned
     to a handle found with ``dense_handle_min_points``. Any other detection is returned as
     it is.
     """
@@ -469,13 +476,14 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
     dense = replace(prior, handle_min_points=prior.dense_handle_min_points)
     out = []
     for k, (inst, pts) in enumerate(zip(instances, pixel_points, strict=True)):
-        if getattr(inst, "table", None) is None or len(pts) < prior.dense_min_points:
+        if inst.table is None or len(pts) < prior.dense_min_points:
             out.append(inst)
             continue
         pts = np.asarray(pts, dtype=np.float64)
         pts = pts[~inside_any_box(pts, [o for j, o in enumerate(instances) if j != k], -prior.handle_margin)]
         body = body_of(inst.sRT, inst.scales, inst.class_id)
-        fitted = fitted_body(body, pts, dense) if prior.fits_body(inst.class_id) else None
+        raised = pts[(pts - body.axis) @ body.R[:, 1] >= prior.body_min_height_m]
+        fitted = fitted_body(body, raised, dense) if prior.fits_body(inst.class_id) else None
         if fitted is not None:
             body = fitted
         if inst.class_id == MUG_CLASS_ID:

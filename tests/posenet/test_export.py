@@ -101,6 +101,25 @@ def test_a_bundle_is_written_again_with_the_tabletop_prior_switched(checkpoint, 
         posenet_main(["export", "--ckpt", str(ckpt), "--bundle", str(plain), "--out", str(off)])
 
 
+def test_export_sets_voting_settings_and_names_a_bad_one(checkpoint, tmp_path, capsys):
+    """``export --voting FIELD=VALUE``: the voting settings replaced (weights untouched);
+    an unknown field or a value that is not a number is refused, naming it, and writes nothing."""
+    ckpt, _ = checkpoint
+    plain, tuned = tmp_path / "plain.pt", tmp_path / "tuned.pt"
+    assert posenet_main(["export", "--ckpt", str(ckpt), "--out", str(plain)]) == 0
+    assert posenet_main(["export", "--bundle", str(plain), "--voting", "bandwidth=0.03", "--voting",
+                         "assign_radius=0.06", "--voting", "merge_radius=none", "--out", str(tuned)]) == 0
+    a, b = (torch.load(p, weights_only=True) for p in (plain, tuned))
+    assert VotingConfig(**b["voting"]) == VotingConfig(bandwidth=0.03, assign_radius=0.06, merge_radius=None)
+    assert b["voting"]["max_rounds"] == a["voting"]["max_rounds"] and b["format_version"] == BUNDLE_FORMAT_VERSION
+    for k, v in a["state_dict"].items():
+        torch.testing.assert_close(b["state_dict"][k], v, rtol=0, atol=0)
+    bad = tmp_path / "bad.pt"
+    for item, named in (("bandwith=0.03", "bandwith"), ("bandwidth=wide", "wide"), ("bandwidth=-0.01", "bandwidth")):
+        assert posenet_main(["export", "--bundle", str(plain), "--voting", item, "--out", str(bad)]) == 2
+        assert named in capsys.readouterr().err and not bad.exists()
+
+
 def test_predictor_reproduces_the_module_from_bundle_and_from_ckpt(checkpoint, tmp_path):
     ckpt, module = checkpoint
     b = synthetic_box_batch(1, 96, 128, 64, n_objects=3, seed=7)

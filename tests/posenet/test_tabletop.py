@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -292,3 +292,26 @@ def test_the_body_fit_is_for_bodies_of_revolution_only():
     assert EXACT.fits_body(CATEGORY_IDS["can"]) and not EXACT.fits_body(laptop)
     with pytest.raises(ValueError, match="body_classes"):
         TabletopPrior(body_classes=("cup",))
+
+
+def test_the_table_points_a_detection_holds_take_no_part_in_the_body_fit():
+    """The pixel pass gives a detection the pixels nearest its points, table pixels round its
+    foot among them: points below ``body_min_height_m`` are left out of the body fit, which
+    otherwise widens the body and moves its axis toward the table it was given."""
+    rng = np.random.default_rng(10)
+    axis_xy, radius, height = np.array([0.0, 0.02]), 0.03, 0.1
+    can = CATEGORY_IDS["can"]
+    xyz, labels, idx = sample(can_points(axis_xy, radius, height, rng), can, rng)
+    sRT, scales = upright_box_world(axis_xy, 2 * radius, height)
+    (voted,) = apply_tabletop_prior([instance(can, sRT, scales, idx)], xyz, labels, EXACT)
+    a = rng.uniform(-0.5 * math.pi, 0.5 * math.pi, 600)  # a half ring of table on one side of the can
+    r = rng.uniform(radius + 0.005, radius + 0.03, 600)
+    table = np.column_stack([axis_xy[0] + r * np.cos(a), axis_xy[1] + r * np.sin(a), np.full(600, 0.002)])
+    pixels = to_camera(np.vstack([can_points(axis_xy, radius, height, rng) for _ in range(3)] + [table]))
+    for prior, fits in ((EXACT, True), (replace(EXACT, body_min_height_m=0.0), False)):
+        (out,) = refine_on_pixels([voted], [pixels], prior)
+        width = (out.scales * np.linalg.norm(out.sRT[:3, 0]))[2]
+        axis_error = float(np.linalg.norm(world_centre(out.sRT)[:2] - axis_xy))
+        assert (width == pytest.approx(2 * radius, rel=0.03) and axis_error < 0.002) == fits, (width, axis_error)
+    with pytest.raises(ValueError, match="body_min_height_m"):
+        TabletopPrior(body_min_height_m=-0.01)
