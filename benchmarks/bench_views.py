@@ -39,6 +39,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_RESULTS = REPO / "outputs" / "posenet" / "tiny" / "test_results" / "pred"
 RESULT = REPO / "benchmarks" / "results" / "views.md"
 TOP_DOWN_VIEW = 0
+EVAL_CLASS_IDS = (1, 2, 4, 6)  # bottle, bowl, can, mug: the tabletop categories
 # Figure 3.11 (FFB6D-8OBB on the thesis's SAPIEN test scenes): all views, top-down only.
 # The figure is a chart whose extracted text interleaves the two rows; this pairing is the
 # one under which every top-down value is the better one, as the thesis's text says.
@@ -121,7 +122,7 @@ def run(results: Path) -> str:
         n_gt = int(e["rot"].size)
         lines.append(f"| {name} (ours) | {len(paths)} | {n_gt} | {int(np.isnan(e['rot']).sum())} | "
                      + " | ".join(f"{v:.3f}" for v in row) + " |")
-        maps[name] = compute_pose_map_modes(frames, iou_modes=("exact", "nocs"), class_ids=(1, 2, 4, 6))
+        maps[name] = compute_pose_map_modes(frames, iou_modes=("exact", "nocs"), class_ids=EVAL_CLASS_IDS)
     for name, row in THESIS.items():
         lines.append(f"| {name} (thesis) | | | | " + " | ".join(f"{v:.3f}" for v in row) + " |")
     lines += [
@@ -136,6 +137,22 @@ def run(results: Path) -> str:
         for mode, res in by_mode.items():
             vals = reported_values(res)
             lines.append(f"| {name} | {mode} | " + " | ".join(f"{100 * float(vals[k]):.1f}" for k in keys) + " |")
+    lines += [
+        "",
+        "Per class, exact IoU (mAP %, IoU25 / IoU50 / IoU75 / 5°5cm / 10°5cm), and the mugs whose handle shows (a mug whose "
+        "handle is hidden is symmetric: any yaw passes the 5° tests):",
+        "",
+        "| views | " + " | ".join(CATEGORY_NAMES[c] for c in EVAL_CLASS_IDS) + " | mugs, handle visible |",
+        "|---|" + "---:|" * (len(EVAL_CLASS_IDS) + 1),
+    ]
+    for name, paths in sets.items():
+        exact = maps[name]["exact"]
+        cells = [" / ".join(f"{100 * v:.1f}" for v in (*(exact.iou_ap_at(t, c) for t in (0.25, 0.5, 0.75)),
+                                                         exact.pose_ap_at(5, 5, c), exact.pose_ap_at(10, 5, c)))
+                 for c in EVAL_CLASS_IDS]
+        handles = np.concatenate([np.asarray(f.gt_handle_visibility, dtype=bool)[np.asarray(f.gt_class_ids) == MUG_CLASS_ID]
+                                  for p in paths for f in by_file[p]])
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {int(handles.sum())} of {handles.size} |")
     lines += [
         "",
         "Per view (predicted segmentation; views are ordered ring by ring, view 0 the top-down one):",

@@ -233,7 +233,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def with_voting_tabletop(bundle: Mapping[str, Any], choice: str, source: str) -> dict[str, Any]:
     """``bundle`` with its voting's tabletop prior as ``choice`` says (:func:`posenet.voting.with_tabletop`),
     in this package's bundle format version."""
-    voting = with_tabletop(_voting_config(bundle["voting"], source), choice)
+    return with_voting(bundle, with_tabletop(_voting_config(bundle["voting"], source), choice))
+
+
+def with_voting(bundle: Mapping[str, Any], voting: VotingConfig) -> dict[str, Any]:
+    """``bundle`` with ``voting`` as its voting settings, in this package's bundle format version."""
     return {**bundle, "voting": voting_dict(voting), "format_version": BUNDLE_FORMAT_VERSION}
 
 
@@ -272,7 +276,7 @@ def with_voting_settings(bundle: Mapping[str, Any], settings: Mapping[str, Any],
         voting = replace(_voting_config(bundle["voting"], source), **dict(settings))
     except (TypeError, ValueError) as err:
         raise ValueError(f"{source}: bad voting settings {dict(settings)}: {err}") from None
-    return {**bundle, "voting": voting_dict(voting), "format_version": BUNDLE_FORMAT_VERSION}
+    return with_voting(bundle, voting)
 
 
 def run(args: argparse.Namespace) -> int:

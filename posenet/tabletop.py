@@ -482,8 +482,10 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
         pts = np.asarray(pts, dtype=np.float64)
         pts = pts[~inside_any_box(pts, [o for j, o in enumerate(instances) if j != k], -prior.handle_margin)]
         body = body_of(inst.sRT, inst.scales, inst.class_id)
-        raised = pts[(pts - body.axis) @ body.R[:, 1] >= prior.body_min_height_m]
-        fitted = fitted_body(body, raised, dense) if prior.fits_body(inst.class_id) else None
+        fitted = None
+        if prior.fits_body(inst.class_id):
+            raised = pts[(pts - body.axis) @ body.R[:, 1] >= prior.body_min_height_m]
+            fitted = fitted_body(body, raised, dense)
         if fitted is not None:
             body = fitted
         if inst.class_id == MUG_CLASS_ID:
