@@ -20,7 +20,15 @@ MAX_DENSE_RADIUS = 0.05
 
 
 def auto_dense_radius(xyz: np.ndarray) -> float:
-    """Three times the median nearest-neighbour spacing of ``xyz`` (n, 3), clipped to [5 mm, 5 cm]."""
+    """Three times the median nearest-neighbour spacing of the distinct points of ``xyz``
+    (n, 3), clipped to [5 mm, 5 cm].
+
+    A foreground-focused sample repeats pixels when the objects have fewer than it asks for
+    (:func:`data.sampling.sample_pixels_focused`); counted as they are, the repeats make the
+    median spacing 0 and the radius its 5 mm floor, which left two thirds of an object's
+    pixels seen from above to no detection. Repeats are counted once.
+    """
+    xyz = np.unique(np.asarray(xyz, dtype=np.float64), axis=0)
     if len(xyz) < 2:
         return MAX_DENSE_RADIUS
     d, _ = cKDTree(xyz).query(xyz, k=2)

@@ -86,6 +86,15 @@ def test_auto_dense_radius_is_three_median_spacings():
     assert auto_dense_radius(pts * 100) == 0.05 and auto_dense_radius(pts * 0.01) == 0.005
 
 
+def test_auto_dense_radius_counts_a_repeated_sample_point_once():
+    """A foreground-focused sample repeats pixels when the objects have too few; the repeats
+    (spacing 0) must not shrink the radius to its floor."""
+    g = np.stack(np.meshgrid(np.arange(20), np.arange(20)), -1).reshape(-1, 2) * 0.01
+    pts = np.c_[g, np.ones(len(g))]
+    repeated = np.vstack([pts, pts[:300], pts[:300]])
+    assert auto_dense_radius(repeated) == pytest.approx(0.03)
+
+
 def make_predictor(**kw) -> Predictor:
     inputs = InputConfig(image_size=(NET.image_width, NET.image_height), n_points=NET.n_points)
     return Predictor(voting_network(), inputs, VotingConfig(), class_names=list("0123456"), **kw)
