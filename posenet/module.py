@@ -276,7 +276,8 @@ class PoseModule(L.LightningModule):
             depth = batch["xyz_map"][b, 2].detach().cpu().numpy().astype(np.float32)
             K = batch["intrinsics"][b].detach().cpu().numpy().astype(np.float64)
             xyz_s = batch["cloud"][b, :, :3].detach().cpu().numpy().astype(np.float64)
-            out.append(refine_on_pixels(found, detection_pixels(depth, K, xyz_s, found, self.input_config), prior))
+            out.append(refine_on_pixels(found, detection_pixels(depth, K, xyz_s, found, self.input_config), prior,
+                                        depth, K))
         return out
 
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> torch.Tensor:

@@ -197,7 +197,7 @@ class Predictor:
             pix_label, pix_xyz = propagate_labels(depth, K, xyz_s, labels_s, radius, self.inputs)
             if on_table:
                 dense_points = [pix_xyz[pix_label == k + 1] for k in range(len(voted))]
-                voted = refine_on_pixels(voted, dense_points, self.voting.tabletop)
+                voted = refine_on_pixels(voted, dense_points, self.voting.tabletop, depth, K)
         if not (dense and voted):
             pix_label = pix_xyz = None
             w, h = self.inputs.image_size

@@ -29,8 +29,9 @@ constraints that the camera-frame points of one sample already contain (steps 1-
    radius added (both measured on the training scenes, see the attribute docs). A fit
    outside ``radius_range`` of the voted half-width is not used.
 4. **Mug handle.** Points more than ``handle_margin`` beyond the body and within
-   ``reach_factor`` times the handle's reach (the box's x extent minus its z extent, times
-   ``reach_gain`` once) may be the handle's: the mug's own points and the points no
+   ``reach_factor`` times the handle's reach (the box's x extent minus its z extent, at
+   least ``min_reach_ratio`` times the body radius, times ``reach_gain`` once) may be the
+   handle's: the mug's own points and the points no
    detection holds (a thin handle is often called background). The azimuth window
    (``handle_window_deg``) holding the most of them, net of the points just beyond the
    reach in the same window (a touching neighbour goes on past the reach, a handle does
@@ -40,7 +41,9 @@ constraints that the camera-frame points of one sample already contain (steps 1-
 5. **Pixels** (:func:`refine_on_pixels`, called by :class:`posenet.Predictor`, which has
    the depth image): steps 3 and 4 again on each detection's full-resolution pixels (at
    most ``body_max_points`` of them for the fit; ``dense_handle_min_points`` for a handle).
-   A handle found there replaces the sample's answer.
+   A handle found there replaces the sample's answer. Where none is and the camera looks
+   down on the mug, the handle is where the depth image shows no table round it
+   (:mod:`posenet.free_space`): from above, a handle's thin top loses its depth.
 
 All positions are in the camera frame (OpenCV), metres. The prior changes only ``sRT`` and
 ``scales`` of a detection; its points, corners, score and centre vote stay as voted.
@@ -58,6 +61,7 @@ from scipy.optimize import least_squares
 from data.conventions import CATEGORY_IDS, CATEGORY_NAMES, MUG_CLASS_ID
 from data.rotations import rodrigues
 from data.sampling import fit_dominant_plane
+from posenet.free_space import free_space_handle
 
 
 @dataclass(frozen=True)
@@ -111,6 +115,24 @@ class TabletopPrior:
             frames: the sensor's surface also lies a little in front of the truth.
         reach_gain: a mug's voted handle reach is multiplied by this once (voted x extents
             run short; the median true / voted reach on the same frames).
+        min_reach_ratio: a mug's handle reaches at least this many times its body radius
+            beyond the body (a box voted with x and z extents alike has no reach, and the
+            handle search then looks nowhere). 0.3: with ``reach_factor`` 1.5 the search
+            still covers the shortest handle of the procedural mugs (0.40 of the radius).
+        free_space_max_tilt_deg: the pixel pass looks for a mug's handle in the free space
+            around it (:mod:`posenet.free_space`) when its points show none and the camera
+            sees the mug within this angle of the table normal; 0 never does. 25: every
+            object of a top-down view; chosen on training frames (every 16th, all views:
+            mug 5°5cm AP 55.8 -> 58.1; 40 lowered it).
+        free_space_heights: fractions of the body's height at which the handle's free space
+            is probed (both must be free).
+        free_space_tolerance_m: a probe is free where the depth seen through it lies this
+            much beyond it.
+        free_space_band_m: the band of dropped pixels round a depth edge, added to the search.
+        free_space_step_m: the step outward from the axis.
+        free_space_bins: azimuths probed.
+        free_space_min_excess_m: the handle's azimuth reaches at least this much further
+            than the median one.
     """
 
     max_tilt_deg: float = 30.0
@@ -135,9 +157,17 @@ class TabletopPrior:
     body_max_points: int = 800
     body_min_height_m: float = 0.015
     dense_min_points: int = 10
-    radius_gain: tuple[tuple[str, float], ...] = (("bottle", 1.085), ("bowl", 1.067), ("can", 1.163), ("mug", 1.058))
+    radius_gain: tuple[tuple[str, float], ...] = (("bottle", 1.085), ("bowl", 1.066), ("can", 1.163), ("mug", 1.057))
     axis_shift_gain: float = 2.0
     reach_gain: float = 1.377
+    min_reach_ratio: float = 0.3
+    free_space_max_tilt_deg: float = 25.0
+    free_space_heights: tuple[float, ...] = (0.5, 0.8)
+    free_space_tolerance_m: float = 0.01
+    free_space_band_m: float = 0.012
+    free_space_step_m: float = 0.0015
+    free_space_bins: int = 72
+    free_space_min_excess_m: float = 0.008
 
     def __post_init__(self) -> None:
         if not 0.0 < self.max_tilt_deg <= 90.0:
@@ -155,7 +185,18 @@ class TabletopPrior:
         unknown = [c for c in self.body_classes if c not in CATEGORY_IDS]
         if unknown:
             raise ValueError(f"TabletopPrior: body_classes must be category names, got {unknown}")
-        for name in ("axis_shift_gain", "reach_gain", "body_min_height_m"):
+        object.__setattr__(self, "free_space_heights", tuple(float(v) for v in self.free_space_heights))
+        if not self.free_space_heights or not all(0.0 < v <= 1.0 for v in self.free_space_heights):
+            raise ValueError(f"TabletopPrior: free_space_heights must be fractions in (0, 1], got {self.free_space_heights}")
+        if not 0.0 <= self.free_space_max_tilt_deg <= 90.0:
+            raise ValueError(f"TabletopPrior: free_space_max_tilt_deg must be in [0, 90], got {self.free_space_max_tilt_deg}")
+        for name in ("free_space_tolerance_m", "free_space_step_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"TabletopPrior: {name} must be > 0, got {getattr(self, name)}")
+        if self.free_space_bins < 8:
+            raise ValueError(f"TabletopPrior: free_space_bins must be >= 8, got {self.free_space_bins}")
+        for name in ("axis_shift_gain", "reach_gain", "body_min_height_m", "min_reach_ratio", "free_space_band_m",
+                     "free_space_min_excess_m"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"TabletopPrior: {name} must be >= 0, got {getattr(self, name)}")
         for name in ("min_table_points", "handle_min_points", "dense_handle_min_points", "body_bands",
@@ -351,6 +392,14 @@ def body_of(sRT: np.ndarray, scales: np.ndarray, class_id: int) -> Body:
                 class_id=int(class_id))
 
 
+def with_min_reach(body: Body, prior: TabletopPrior) -> Body:
+    """A mug's ``body`` with its handle reach raised to ``min_reach_ratio`` times its radius
+    (the body stays where it is; other classes are returned as they are)."""
+    if body.class_id != MUG_CLASS_ID:
+        return body
+    return replace(body, reach=max(body.reach, prior.min_reach_ratio * body.radius))
+
+
 def fitted_body(body: Body, points: np.ndarray, prior: TabletopPrior) -> Body | None:
     """``body`` with its axis and radius fitted to its ``points`` (M, 3) (:func:`body_fit`),
     where the sensor's points lie; None when no band holds enough points or the fit goes
@@ -399,11 +448,21 @@ def turned_to_handle(body: Body, points: np.ndarray, loose: np.ndarray, prior: T
         direction = along[0] * u + along[1] * w
     else:  # hidden: behind the body, as seen from the camera (the origin)
         direction = body.axis - (body.axis @ n) * n
-    norm = np.linalg.norm(direction)
-    if norm < 1e-9:
+    if np.linalg.norm(direction) < 1e-9:
         return body, False
-    x = direction / norm
-    return replace(body, R=np.stack([x, n, np.cross(x, n)], axis=1)), found
+    return turned_toward(body, direction), found
+
+
+def turned_toward(body: Body, direction: np.ndarray) -> Body:
+    """``body`` turned about its axis so that x points along ``direction`` (3,) projected on
+    the table plane (unchanged when that projection vanishes)."""
+    n = body.R[:, 1]
+    x = np.asarray(direction, dtype=np.float64) - (np.asarray(direction) @ n) * n
+    norm = float(np.linalg.norm(x))
+    if norm < 1e-9:
+        return body
+    x /= norm
+    return replace(body, R=np.stack([x, n, np.cross(x, n)], axis=1))
 
 
 def inside_any_box(points: np.ndarray, boxes: Sequence, margin: float) -> np.ndarray:
@@ -439,7 +498,7 @@ def apply_tabletop_prior(instances: Sequence, xyz: np.ndarray, labels: np.ndarra
         if up is None:
             out.append(inst)
             continue
-        body = body_of(*up, inst.class_id)
+        body = with_min_reach(body_of(*up, inst.class_id), prior)
         body = replace(body, reach=prior.reach_gain * body.reach)
         own = points[~inside_any_box(points, [o for o in instances if o is not inst], -prior.handle_margin)]
         fitted = fitted_body(body, own, prior) if prior.fits_body(inst.class_id) else None
@@ -454,7 +513,8 @@ def apply_tabletop_prior(instances: Sequence, xyz: np.ndarray, labels: np.ndarra
     return out
 
 
-def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], prior: TabletopPrior) -> list:
+def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], prior: TabletopPrior,
+                     depth: np.ndarray | None = None, intrinsics: np.ndarray | None = None) -> list:
     """The body fit and the handle search of :func:`apply_tabletop_prior` again, on each
     detection's pixels of the depth image.
 
@@ -468,8 +528,10 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
     table (``table`` not None) with ``dense_min_points`` pixels is fitted again, on its
     pixels ``body_min_height_m`` or more above the table (the sensor correction applies to
     the new fit, once; the handle's reach is kept); a mug is turned
-    to a handle found with ``dense_handle_min_points``. Any other detection is returned as
-    it is.
+    to a handle found with ``dense_handle_min_points``, or, where none is and the camera
+    looks down on it, to the handle that the free space round it shows in ``depth`` (H, W,
+    metres, 0 invalid; ``intrinsics`` its 3x3 matrix), :func:`posenet.free_space.free_space_handle`.
+    Any other detection is returned as it is.
     """
     if len(pixel_points) != len(instances):
         raise ValueError(f"refine_on_pixels: {len(pixel_points)} point sets for {len(instances)} detections")
@@ -481,19 +543,24 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
             continue
         pts = np.asarray(pts, dtype=np.float64)
         pts = pts[~inside_any_box(pts, [o for j, o in enumerate(instances) if j != k], -prior.handle_margin)]
-        body = body_of(inst.sRT, inst.scales, inst.class_id)
+        body = with_min_reach(body_of(inst.sRT, inst.scales, inst.class_id), prior)
         fitted = None
         if prior.fits_body(inst.class_id):
             raised = pts[(pts - body.axis) @ body.R[:, 1] >= prior.body_min_height_m]
             fitted = fitted_body(body, raised, dense)
         if fitted is not None:
             body = fitted
+        found = False
         if inst.class_id == MUG_CLASS_ID:
             turned, found = turned_to_handle(body, pts, np.zeros((0, 3)), dense)
             if found:
                 body = turned
         if fitted is not None:
             body = sensor_corrected(body, prior)
+        if inst.class_id == MUG_CLASS_ID and not found and depth is not None and prior.free_space_max_tilt_deg > 0:
+            direction = free_space_handle(body, depth, intrinsics, prior)
+            if direction is not None:
+                body = turned_toward(body, direction)
         sRT, scales = body.box()
         out.append(replace(inst, sRT=sRT, scales=scales))
     return out

@@ -275,7 +275,8 @@ def test_mismatched_input_size_is_refused(tiny_dataset):
 def test_with_the_tabletop_prior_vote_refits_the_boxes_on_the_xyz_map_pixels():
     """``PoseModule.vote`` (val/test/predict): the voting and its prior on the sample, then
     :func:`refine_on_pixels` on each detection's pixels of the batch's ``xyz_map``, as
-    ``Predictor`` does with the full-resolution depth; without the prior it is the voting."""
+    ``Predictor`` does with the full-resolution depth (and its free space, on the
+    ``xyz_map``'s depth); without the prior it is the voting."""
     from posenet.pixels import detection_pixels
     from posenet.tabletop import TabletopPrior, refine_on_pixels
 
@@ -292,7 +293,7 @@ def test_with_the_tabletop_prior_vote_refits_the_boxes_on_the_xyz_map_pixels():
         K = batch["intrinsics"][b].double().numpy()
         pixels = detection_pixels(depth, K, batch["cloud"][b, :, :3].double().numpy(), sampled[b], module.input_config)
         assert all(len(p) > len(v.point_indices) for p, v in zip(pixels, sampled[b], strict=True))
-        want = refine_on_pixels(sampled[b], pixels, prior)
+        want = refine_on_pixels(sampled[b], pixels, prior, depth, K)
         assert len(got[b]) == len(want)
         for g, w, s in zip(got[b], want, sampled[b], strict=True):
             np.testing.assert_allclose(g.sRT, w.sRT)

@@ -315,3 +315,20 @@ def test_the_table_points_a_detection_holds_take_no_part_in_the_body_fit():
         assert (width == pytest.approx(2 * radius, rel=0.03) and axis_error < 0.002) == fits, (width, axis_error)
     with pytest.raises(ValueError, match="body_min_height_m"):
         TabletopPrior(body_min_height_m=-0.01)
+
+
+def test_a_mug_voted_without_a_handle_reach_still_finds_its_handle():
+    """A box voted with x and z extents alike (no reach beyond the body) would search for the
+    handle nowhere; ``min_reach_ratio`` gives the search the shortest handle's reach."""
+    rng = np.random.default_rng(8)
+    axis_xy = np.array([0.0, 0.03])
+    yaw = math.radians(60.0)
+    xyz, labels, idx = sample(mug_points(axis_xy, yaw, True, rng), MUG_CLASS_ID, rng)
+    sRT, scales = upright_box_world(axis_xy, 2 * RADIUS, HEIGHT)  # a body, no handle, x toward world x
+    handle_dir = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    for ratio, finds in ((0.3, True), (0.0, False)):
+        (out,) = apply_tabletop_prior([instance(MUG_CLASS_ID, sRT, scales, idx)], xyz, labels,
+                                      replace(EXACT, min_reach_ratio=ratio))
+        assert (vector_angle_deg(world_axes(out.sRT)[:, 0], handle_dir) < 10.0) is finds, ratio
+    with pytest.raises(ValueError, match="min_reach_ratio"):
+        TabletopPrior(min_reach_ratio=-0.1)

@@ -1,0 +1,104 @@
+"""A mug's handle from the free space around it, for a camera that looks down on it.
+
+Seen from above, a mug's handle shows in the depth image mostly as *no* depth: its top is
+about 1 cm wide, and SimKinect (like a real structured-light sensor) drops every pixel whose
+9x9 window straddles a depth edge, so the handle's few pixels fall out with the rim's. The
+point search of :mod:`posenet.tabletop` then finds no handle, and its fallback ("behind the
+body, away from the camera") means nothing from above. What the depth does show is where
+the table is seen: a pixel that sees the table through a point proves that point empty. The
+body and its band of dropped pixels block the table all round; the handle blocks it further
+out, in one direction.
+
+:func:`free_space_handle` walks out from the body axis in ``free_space_bins`` azimuths, in
+the table plane, at two heights of the handle (``free_space_heights`` of the body's height):
+each point is projected into the depth image, and it is *free* where the pixel's depth lies
+more than ``free_space_tolerance_m`` beyond it at both heights. An azimuth's extent is the
+first distance from the axis with two free steps in a row (none within the search: a
+neighbour or the image's edge blocks it, and the azimuth takes no part). The handle is the
+azimuth whose extent, smoothed over five bins, exceeds the median extent by the most, if by
+``free_space_min_excess_m``; its direction is the mean of the bins around it whose excess is
+at least half the peak's.
+
+Only for a camera within ``free_space_max_tilt_deg`` of the table normal (seen from the
+mug): from there the handle's top, at about 0.9 of the body's height and 0.4 of its radius
+or more beyond it, cannot hide behind the body, so a blocked azimuth is the handle and not
+the body's shadow. All positions are in the camera frame (OpenCV), metres.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from posenet.tabletop import Body, TabletopPrior
+
+
+def looks_down_on(body: Body, prior: TabletopPrior) -> bool:
+    """Whether the camera (the origin) sees ``body`` within ``free_space_max_tilt_deg`` of
+    the table normal."""
+    sight = body.axis / max(float(np.linalg.norm(body.axis)), 1e-12)
+    return float(-sight @ body.R[:, 1]) >= math.cos(math.radians(prior.free_space_max_tilt_deg))
+
+
+def free_extents(body: Body, depth: np.ndarray, K: np.ndarray, prior: TabletopPrior,
+                 directions: np.ndarray) -> np.ndarray:
+    """(B,) distance from the body axis (m) at which each of the unit ``directions`` (B, 3),
+    in the table plane, first holds two free steps in a row (``inf`` when none does within
+    the handle's search: ``reach_factor`` times the reach, plus the band and ``beyond_m``).
+    ``depth`` (H, W) metres, 0 invalid; ``K`` its intrinsics."""
+    n = body.R[:, 1]
+    far = body.radius + prior.free_space_band_m + prior.reach_factor * body.reach + prior.beyond_m
+    rho = np.arange(body.radius, far, prior.free_space_step_m)
+    if len(rho) < 2:
+        return np.full(len(directions), np.inf)
+    H, W = depth.shape
+    free = np.ones((len(directions), len(rho)), dtype=bool)
+    for fraction in prior.free_space_heights:
+        p = body.axis + fraction * body.height * n + rho[None, :, None] * directions[:, None, :]
+        z = p[..., 2]
+        ahead = z > 1e-6
+        zs = np.where(ahead, z, 1.0)
+        u = np.round(K[0, 0] * p[..., 0] / zs + K[0, 2]).astype(np.int64)
+        v = np.round(K[1, 1] * p[..., 1] / zs + K[1, 2]).astype(np.int64)
+        inside = ahead & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        seen = np.zeros_like(z)
+        seen[inside] = depth[v[inside], u[inside]]
+        free &= seen > z + prior.free_space_tolerance_m
+    twice = free[:, :-1] & free[:, 1:]
+    return np.where(twice.any(1), rho[np.argmax(twice, 1)], np.inf)
+
+
+def free_space_handle(body: Body, depth: np.ndarray, K: np.ndarray, prior: TabletopPrior) -> np.ndarray | None:
+    """Unit direction (3,) in the table plane from a mug's ``body`` axis to its handle, from
+    the free space that ``depth`` (H, W, metres; intrinsics ``K``) shows around it (see the
+    module docstring); None when the camera does not look down on it, a third of the
+    azimuths or more are blocked, or no azimuth reaches ``free_space_min_excess_m`` beyond
+    the others."""
+    if not looks_down_on(body, prior):
+        return None
+    from posenet.tabletop import plane_basis
+
+    u, w = plane_basis(body.R[:, 1])
+    bins = prior.free_space_bins
+    azimuth = np.arange(bins) * 2 * math.pi / bins
+    directions = np.cos(azimuth)[:, None] * u + np.sin(azimuth)[:, None] * w
+    extent = free_extents(body, np.asarray(depth, dtype=np.float64), np.asarray(K, dtype=np.float64), prior, directions)
+    seen = np.isfinite(extent)
+    if seen.sum() < bins / 3:
+        return None
+    excess = np.where(seen, extent - np.median(extent[seen]), 0.0)
+    smooth = np.mean([np.roll(excess, s) for s in range(-2, 3)], axis=0)
+    peak = int(np.argmax(smooth))
+    if smooth[peak] < prior.free_space_min_excess_m:
+        return None
+    half = 0.5 * (excess[peak] if excess[peak] > 0 else smooth[peak])
+    lo = hi = peak
+    while excess[(lo - 1) % bins] >= half and hi - lo < bins // 4:
+        lo -= 1
+    while excess[(hi + 1) % bins] >= half and hi - lo < bins // 4:
+        hi += 1
+    d = directions[np.arange(lo, hi + 1) % bins].sum(0)
+    return d / max(float(np.linalg.norm(d)), 1e-12)
