@@ -123,7 +123,7 @@ class TabletopPrior:
             around it (:mod:`posenet.free_space`) when its points show none and the camera
             sees the mug within this angle of the table normal; 0 never does. 25: every
             object of a top-down view; chosen on training frames (every 16th, all views:
-            mug 5°5cm AP 55.8 -> 58.1; 40 lowered it).
+            mug 5°5cm AP 55.8 -> 58.9, and 56.1 -> 62.0 on the top-down ones; 40 lowered it).
         free_space_heights: fractions of the body's height at which the handle's free space
             is probed (both must be free).
         free_space_tolerance_m: a probe is free where the depth seen through it lies this
@@ -535,6 +535,8 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
     """
     if len(pixel_points) != len(instances):
         raise ValueError(f"refine_on_pixels: {len(pixel_points)} point sets for {len(instances)} detections")
+    if depth is not None and intrinsics is None:
+        raise ValueError("refine_on_pixels: a depth image needs its intrinsics")
     dense = replace(prior, handle_min_points=prior.dense_handle_min_points)
     out = []
     for k, (inst, pts) in enumerate(zip(instances, pixel_points, strict=True)):

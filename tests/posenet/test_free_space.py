@@ -94,6 +94,8 @@ def test_the_pixel_pass_turns_a_mug_whose_points_show_no_handle_to_its_free_spac
     for kept in (refine_on_pixels([mug], [pixels], PRIOR)[0],
                  refine_on_pixels([mug], [pixels], replace(PRIOR, free_space_max_tilt_deg=0.0), depth, K)[0]):
         assert vector_angle_deg(x_axis(kept), voted_x) < 1.0
+    with pytest.raises(ValueError, match="intrinsics"):
+        refine_on_pixels([mug], [pixels], PRIOR, depth)
 
 
 def test_bad_free_space_settings_are_refused_by_name():
