@@ -74,12 +74,12 @@ def free_extents(body: Body, depth: np.ndarray, K: np.ndarray, prior: TabletopPr
 def free_space_handle(body: Body, depth: np.ndarray, K: np.ndarray, prior: TabletopPrior) -> np.ndarray | None:
     """Unit direction (3,) in the table plane from a mug's ``body`` axis to its handle, from
     the free space that ``depth`` (H, W, metres; intrinsics ``K``) shows around it (see the
-    module docstring); None when the camera does not look down on it, a third of the
-    azimuths or more are blocked, or no azimuth reaches ``free_space_min_excess_m`` beyond
-    the others."""
+    module docstring); None when the camera does not look down on it, fewer than a third of
+    the azimuths are free within the search (the rest blocked by neighbours or the image's
+    edge), or no azimuth reaches ``free_space_min_excess_m`` beyond the others."""
     if not looks_down_on(body, prior):
         return None
-    from posenet.tabletop import plane_basis
+    from posenet.tabletop import plane_basis  # here: posenet.tabletop imports this module
 
     u, w = plane_basis(body.R[:, 1])
     bins = prior.free_space_bins
