@@ -9,6 +9,7 @@
 * :func:`vector_angle_deg`: the angle between two axes (vectors of any length).
 * :func:`rodrigues` and :func:`so3_exp`: the rotation about a unit axis (Rodrigues' formula),
   given the angle's cosine and sine, or as the exponential of a rotation vector.
+* :func:`plane_basis`: two unit vectors spanning the plane of a normal.
 
 arccos arguments are clipped to [-1, 1], so rounding never turns equal rotations into NaN.
 The frame conventions (``rot_x`` ... ``upright_pose``, quaternions) are in
@@ -79,3 +80,11 @@ def so3_exp(w: np.ndarray) -> np.ndarray:
     if a < 1e-12:
         return np.eye(3)
     return rodrigues(w / a, math.cos(a), math.sin(a))
+
+
+def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors ``u``, ``w`` spanning the plane of normal ``n``, ``u x w = n``."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    u = np.cross(helper, n)
+    u /= np.linalg.norm(u)
+    return u, np.cross(n, u)

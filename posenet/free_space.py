@@ -28,12 +28,37 @@ the body's shadow. All positions are in the camera frame (OpenCV), metres.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from posenet.tabletop import Body, TabletopPrior
+from data.rotations import plane_basis
+
+
+class Body(Protocol):
+    """An upright body (:class:`posenet.tabletop.Body`): ``axis`` (3,) a point of its axis on
+    the table, ``R`` (3, 3) with y the table normal, ``radius``, ``reach`` (a mug handle's,
+    beyond the body) and ``height``, metres."""
+
+    axis: np.ndarray
+    R: np.ndarray
+    radius: float
+    reach: float
+    height: float
+
+
+class TabletopPrior(Protocol):
+    """The settings read here (:class:`posenet.tabletop.TabletopPrior` has them all)."""
+
+    free_space_max_tilt_deg: float
+    free_space_heights: tuple[float, ...]
+    free_space_tolerance_m: float
+    free_space_band_m: float
+    free_space_step_m: float
+    free_space_bins: int
+    free_space_min_excess_m: float
+    reach_factor: float
+    beyond_m: float
 
 
 def looks_down_on(body: Body, prior: TabletopPrior) -> bool:
@@ -79,8 +104,6 @@ def free_space_handle(body: Body, depth: np.ndarray, K: np.ndarray, prior: Table
     edge), or no azimuth reaches ``free_space_min_excess_m`` beyond the others."""
     if not looks_down_on(body, prior):
         return None
-    from posenet.tabletop import plane_basis  # here: posenet.tabletop imports this module
-
     u, w = plane_basis(body.R[:, 1])
     bins = prior.free_space_bins
     azimuth = np.arange(bins) * 2 * math.pi / bins

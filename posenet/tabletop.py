@@ -59,7 +59,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from data.conventions import CATEGORY_IDS, CATEGORY_NAMES, MUG_CLASS_ID
-from data.rotations import rodrigues
+from data.rotations import plane_basis, rodrigues
 from data.sampling import fit_dominant_plane
 from posenet.free_space import free_space_handle
 
@@ -245,14 +245,6 @@ def table_plane(xyz: np.ndarray, labels: np.ndarray, prior: TabletopPrior,
     if len(background) < prior.min_table_points:
         return None
     return fit_dominant_plane(background, np.random.default_rng(seed), inlier_distance=prior.plane_inlier_m)
-
-
-def plane_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors ``u``, ``w`` spanning the plane of normal ``n``, ``u x w = n``."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    u = np.cross(helper, n)
-    u /= np.linalg.norm(u)
-    return u, np.cross(n, u)
 
 
 def band_indices(heights: np.ndarray, height: float, bands: int) -> np.ndarray:
