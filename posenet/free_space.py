@@ -35,7 +35,7 @@ import numpy as np
 from data.rotations import plane_basis
 
 
-class Body(Protocol):
+class UprightBody(Protocol):
     """An upright body (:class:`posenet.tabletop.Body`): ``axis`` (3,) a point of its axis on
     the table, ``R`` (3, 3) with y the table normal, ``radius``, ``reach`` (a mug handle's,
     beyond the body) and ``height``, metres."""
@@ -47,7 +47,7 @@ class Body(Protocol):
     height: float
 
 
-class TabletopPrior(Protocol):
+class FreeSpaceSettings(Protocol):
     """The settings read here (:class:`posenet.tabletop.TabletopPrior` has them all)."""
 
     free_space_max_tilt_deg: float
@@ -61,14 +61,14 @@ class TabletopPrior(Protocol):
     beyond_m: float
 
 
-def looks_down_on(body: Body, prior: TabletopPrior) -> bool:
+def looks_down_on(body: UprightBody, prior: FreeSpaceSettings) -> bool:
     """Whether the camera (the origin) sees ``body`` within ``free_space_max_tilt_deg`` of
     the table normal."""
     sight = body.axis / max(float(np.linalg.norm(body.axis)), 1e-12)
     return float(-sight @ body.R[:, 1]) >= math.cos(math.radians(prior.free_space_max_tilt_deg))
 
 
-def free_extents(body: Body, depth: np.ndarray, K: np.ndarray, prior: TabletopPrior,
+def free_extents(body: UprightBody, depth: np.ndarray, K: np.ndarray, prior: FreeSpaceSettings,
                  directions: np.ndarray) -> np.ndarray:
     """(B,) distance from the body axis (m) at which each of the unit ``directions`` (B, 3),
     in the table plane, first holds two free steps in a row (``inf`` when none does within
@@ -96,7 +96,7 @@ def free_extents(body: Body, depth: np.ndarray, K: np.ndarray, prior: TabletopPr
     return np.where(twice.any(1), rho[np.argmax(twice, 1)], np.inf)
 
 
-def free_space_handle(body: Body, depth: np.ndarray, K: np.ndarray, prior: TabletopPrior) -> np.ndarray | None:
+def free_space_handle(body: UprightBody, depth: np.ndarray, K: np.ndarray, prior: FreeSpaceSettings) -> np.ndarray | None:
     """Unit direction (3,) in the table plane from a mug's ``body`` axis to its handle, from
     the free space that ``depth`` (H, W, metres; intrinsics ``K``) shows around it (see the
     module docstring); None when the camera does not look down on it, fewer than a third of

@@ -172,7 +172,8 @@ class TabletopPrior:
     def __post_init__(self) -> None:
         if not 0.0 < self.max_tilt_deg <= 90.0:
             raise ValueError(f"TabletopPrior: max_tilt_deg must be in (0, 90], got {self.max_tilt_deg}")
-        for name in ("plane_inlier_m", "handle_margin", "circle_loss_m", "beyond_m", "handle_window_deg", "body_trim"):
+        for name in ("plane_inlier_m", "handle_margin", "circle_loss_m", "beyond_m", "handle_window_deg", "body_trim",
+                     "free_space_tolerance_m", "free_space_step_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"TabletopPrior: {name} must be > 0, got {getattr(self, name)}")
         gains = self.radius_gain.items() if isinstance(self.radius_gain, Mapping) else self.radius_gain
@@ -190,9 +191,6 @@ class TabletopPrior:
             raise ValueError(f"TabletopPrior: free_space_heights must be fractions in (0, 1], got {self.free_space_heights}")
         if not 0.0 <= self.free_space_max_tilt_deg <= 90.0:
             raise ValueError(f"TabletopPrior: free_space_max_tilt_deg must be in [0, 90], got {self.free_space_max_tilt_deg}")
-        for name in ("free_space_tolerance_m", "free_space_step_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"TabletopPrior: {name} must be > 0, got {getattr(self, name)}")
         if self.free_space_bins < 8:
             raise ValueError(f"TabletopPrior: free_space_bins must be >= 8, got {self.free_space_bins}")
         for name in ("axis_shift_gain", "reach_gain", "body_min_height_m", "min_reach_ratio", "free_space_band_m",
