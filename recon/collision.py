@@ -17,13 +17,17 @@ differences. With the polytope's facets ``n . x + c <= 0`` (unit outward normals
 
 Both are exact for the polytopes (up to the direction fan for the in-plane case); a gap
 ``clearance`` is added by moving every facet outwards by that distance.
+
+Translating ``B`` by ``d`` only shifts the difference: ``A - (B + d) = (A - B) - d``, so a
+part pair's facets need one hull computation per posing, whatever the translations after
+it (:class:`FacetCache`, which the physical refinement's many pushes reuse).
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -34,6 +38,7 @@ if TYPE_CHECKING:
     from data.scene_spec import PlacedObject
 
 _CANONICAL_HULLS: dict[str, list[np.ndarray]] = {}
+_POSINGS = itertools.count()
 
 
 def canonical_hulls(model: ObjectModel) -> list[np.ndarray]:
@@ -59,11 +64,15 @@ class PosedHulls:
     """The world-frame collision parts of one placed object.
 
     ``parts`` list of (k_i, 3) hull vertices; ``lo``/``hi`` (P, 3) per-part bounding boxes.
+    ``posing`` identifies the placement the parts were built from and ``offset`` (3,) is the
+    translation applied since (metres): copies made by :meth:`translated` share the posing.
     """
 
     parts: list[np.ndarray]
     lo: np.ndarray
     hi: np.ndarray
+    posing: int = field(default_factory=lambda: next(_POSINGS))
+    offset: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
     def from_parts(cls, parts: list[np.ndarray]) -> PosedHulls:
@@ -76,7 +85,7 @@ class PosedHulls:
 
     def translated(self, d: np.ndarray) -> PosedHulls:
         d = np.asarray(d, dtype=np.float64)
-        return PosedHulls([p + d for p in self.parts], self.lo + d, self.hi + d)
+        return PosedHulls([p + d for p in self.parts], self.lo + d, self.hi + d, self.posing, self.offset + d)
 
     @property
     def min_z(self) -> float:
@@ -101,6 +110,70 @@ def minkowski_facets(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
         return ConvexHull(diff).equations
     except QhullError:
         return None
+
+
+class FacetCache:
+    """Part-pair geometry of two objects, computed once per pair of posings.
+
+    The facets of ``A_i - B_j`` are stored for the parts as posed (offset zero); for
+    translated copies the planes shift by the relative offset, ``c' = c - n . (oa - ob)``,
+    which is exact. A pair whose hull was never needed keeps its GJK distance bound and
+    the relative offset it was taken at: moving by ``delta`` lowers the distance by at most
+    ``|delta|``. Keep one cache per scene being refined: it grows with the part pairs that
+    came close.
+    """
+
+    def __init__(self) -> None:
+        self._facets: dict[tuple[int, int, int, int], np.ndarray | None] = {}
+        self._bounds: dict[tuple[int, int, int, int], tuple[float, np.ndarray]] = {}
+
+    def __len__(self) -> int:
+        return len(self._facets)
+
+    def facets(self, a: PosedHulls, b: PosedHulls, i: int, j: int) -> np.ndarray | None:
+        """(F, 4) facets of part ``i`` of ``a`` minus part ``j`` of ``b``, as they are now."""
+        key = (a.posing, b.posing, i, j)
+        rel = a.offset - b.offset
+        if key not in self._facets:
+            eq = minkowski_facets(a.parts[i], b.parts[j])
+            if eq is not None:
+                eq = eq.copy()
+                eq[:, 3] += eq[:, :3] @ rel  # back to the parts as posed
+            self._facets[key] = eq
+        eq = self._facets[key]
+        if eq is None:
+            return None
+        out = eq.copy()
+        out[:, 3] -= eq[:, :3] @ rel
+        return out
+
+    def lower_bound(self, a: PosedHulls, b: PosedHulls, i: int, j: int, stop_above: float) -> float:
+        """A lower bound (metres) on the distance between part ``i`` of ``a`` and ``j`` of ``b``."""
+        key = (a.posing, b.posing, i, j)
+        rel = a.offset - b.offset
+        shifted = -math.inf
+        if key in self._bounds:
+            bound, at = self._bounds[key]
+            shifted = bound - float(np.linalg.norm(rel - at))
+            if shifted > stop_above:
+                return shifted
+        if key in self._facets:
+            eq = self.facets(a, b, i, j)
+            # Every point x of the difference has |x| >= -n . x >= c for each facet.
+            return 0.0 if eq is None else max(float(eq[:, 3].max()), shifted, 0.0)
+        bound = separation_lower_bound(a.parts[i], b.parts[j], stop_above)
+        self._bounds[key] = (bound, rel)
+        return bound
+
+
+def _facets(a: PosedHulls, b: PosedHulls, i: int, j: int, cache: FacetCache | None) -> np.ndarray | None:
+    return minkowski_facets(a.parts[i], b.parts[j]) if cache is None else cache.facets(a, b, i, j)
+
+
+def _lower_bound(a: PosedHulls, b: PosedHulls, i: int, j: int, stop_above: float, cache: FacetCache | None) -> float:
+    if cache is None:
+        return separation_lower_bound(a.parts[i], b.parts[j], stop_above)
+    return cache.lower_bound(a, b, i, j, stop_above)
 
 
 _SUBSETS = {k: [c for r in range(1, k + 1) for c in itertools.combinations(range(k), r)] for k in range(1, 5)}
@@ -165,11 +238,12 @@ def _boxes_close(a: PosedHulls, b: PosedHulls, margin: float) -> np.ndarray:
     return np.all(gap < margin, axis=2)
 
 
-def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0) -> float:
+def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
+                      cache: FacetCache | None = None) -> float:
     """Deepest part-pair penetration (metres) of two objects; 0 when they are apart.
 
     With ``clearance`` > 0 the parts are grown by that gap first, so a positive value then
-    also flags parts closer than ``clearance``.
+    also flags parts closer than ``clearance``. ``cache`` reuses facets across calls.
     """
     depth = 0.0
     lo_a, hi_a = a.box
@@ -178,9 +252,9 @@ def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0) -> f
         return 0.0
     close = _boxes_close(a, b, clearance)
     for i, j in zip(*np.nonzero(close), strict=True):
-        if separation_lower_bound(a.parts[i], b.parts[j], clearance) > clearance:
+        if _lower_bound(a, b, i, j, clearance, cache) > clearance:
             continue
-        eq = minkowski_facets(a.parts[i], b.parts[j])
+        eq = _facets(a, b, i, j, cache)
         if eq is None:
             continue
         c = eq[:, 3] - clearance
@@ -189,13 +263,14 @@ def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0) -> f
     return depth
 
 
-def overlapping_pairs(objects: list[PosedHulls], clearance: float = 0.0) -> list[tuple[float, int, int]]:
+def overlapping_pairs(objects: list[PosedHulls], clearance: float = 0.0,
+                      cache: FacetCache | None = None) -> list[tuple[float, int, int]]:
     """(depth, i, j) with i < j for every pair of ``objects`` whose hulls, grown by
     ``clearance``, overlap (:func:`penetration_depth` > 0), deepest first."""
     out = []
     for i in range(len(objects)):
         for j in range(i + 1, len(objects)):
-            d = penetration_depth(objects[i], objects[j], clearance)
+            d = penetration_depth(objects[i], objects[j], clearance, cache)
             if d > 0:
                 out.append((d, i, j))
     return sorted(out, reverse=True)
@@ -209,16 +284,20 @@ def plane_directions(n: int) -> np.ndarray:
     return np.stack([np.cos(a), np.sin(a), np.zeros(n)], axis=1)
 
 
-def _ray_intervals(eq: np.ndarray, dirs: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray]:
-    """Per direction the parameter interval (lo, hi) of the ray ``t u`` inside the grown polytope."""
+def _ray_intervals(eqs: list[np.ndarray], dirs: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) (K, P): per direction the parameter interval of the ray ``t u`` inside each
+    of the P grown polytopes ``eqs`` (inf, inf where it misses one), all pairs at once."""
+    sizes = np.array([len(e) for e in eqs])
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    eq = np.concatenate(eqs)
     nu = dirs @ eq[:, :3].T  # (K, F)
     rhs = -(eq[:, 3] - clearance)  # n . (t u) <= rhs
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = rhs[None, :] / nu
-    upper = np.where(nu > 1e-12, bound, np.inf).min(axis=1)
-    lower = np.where(nu < -1e-12, bound, -np.inf).max(axis=1)
+    upper = np.minimum.reduceat(np.where(nu > 1e-12, bound, np.inf), starts, axis=1)
+    lower = np.maximum.reduceat(np.where(nu < -1e-12, bound, -np.inf), starts, axis=1)
     # A facet parallel to the ray that the origin is outside of excludes the whole ray.
-    blocked = np.any((np.abs(nu) <= 1e-12) & (rhs[None, :] < 0), axis=1)
+    blocked = np.maximum.reduceat(((np.abs(nu) <= 1e-12) & (rhs[None, :] < 0)).astype(np.int8), starts, axis=1) > 0
     lower = np.maximum(lower, 0.0)
     empty = blocked | (lower >= upper)
     return np.where(empty, np.inf, lower), np.where(empty, np.inf, upper)
@@ -234,13 +313,16 @@ class Separation:
 
 
 def separating_translation(a: PosedHulls, b: PosedHulls, clearance: float = 0.0, directions: int = 72,
-                           start_margin: float = 0.02, max_distance: float = 0.5) -> Separation:
+                           start_margin: float = 0.02, max_distance: float = 0.5,
+                           cache: FacetCache | None = None) -> Separation:
     """Smallest translation of ``b`` in the world x-y plane after which no part of ``b``
     is within ``clearance`` of a part of ``a`` (zero vector when already apart).
 
     Part pairs farther apart than the search margin cannot be reached by a shorter move,
     so the margin doubles until the answer is shorter than it (exact up to the direction
-    fan). ``ValueError`` if no separation within ``max_distance`` exists.
+    fan). ``ValueError`` if no separation within ``max_distance`` exists (a caller that can
+    move only so far should say so here: the search's cost grows with the distance).
+    ``cache`` reuses part-pair facets across calls.
     """
     dirs = plane_directions(directions)
     margin = start_margin
@@ -249,22 +331,20 @@ def separating_translation(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
         close = _boxes_close(a, b, clearance + margin)
         z_overlap = (b.lo[None, :, 2] < a.hi[:, None, 2] + clearance) & (a.lo[:, None, 2] < b.hi[None, :, 2] + clearance)
         pairs = list(zip(*np.nonzero(close & z_overlap), strict=True))
-        los, his = [], []
+        eqs = []
         for i, j in pairs:
             # Parts farther apart than the margin cannot be reached by a shorter move.
-            if separation_lower_bound(a.parts[i], b.parts[j], clearance + margin) > clearance + margin:
+            if _lower_bound(a, b, i, j, clearance + margin, cache) > clearance + margin:
                 continue
             # Translating B by d overlaps A iff d lies in A - B.
-            eq = minkowski_facets(a.parts[i], b.parts[j])
-            if eq is None:
-                continue
-            lo, hi = _ray_intervals(eq, dirs, clearance)
-            los.append(lo)
-            his.append(hi)
-        if not los:
+            eq = _facets(a, b, i, j, cache)
+            if eq is not None:
+                eqs.append(eq)
+        lo, hi = _ray_intervals(eqs, dirs, clearance) if eqs else (np.zeros((len(dirs), 0)),) * 2
+        hit = np.isfinite(hi).any(axis=0)  # pairs that some ray of the fan meets
+        lo, hi = lo[:, hit], hi[:, hit]
+        if not hit.any():
             return Separation(np.zeros(3), 0.0, len(pairs))
-        lo = np.stack(los, axis=1)  # (K, P)
-        hi = np.stack(his, axis=1)
         cand = np.concatenate([np.zeros((len(dirs), 1)), np.where(np.isfinite(hi), hi, np.nan)], axis=1)  # (K, C)
         inside = (lo[:, None, :] <= cand[:, :, None]) & (cand[:, :, None] < hi[:, None, :] - 1e-12)
         feasible = ~inside.any(axis=2) & np.isfinite(cand)

@@ -40,7 +40,7 @@ from data.conventions import quat_wxyz_from_matrix
 from data.rotations import rodrigues
 from data.scene_spec import PlacedObject, SceneSpec
 from data.sim import StabilityConfig
-from recon.collision import PosedHulls, overlapping_pairs, pose_hulls, separating_translation
+from recon.collision import FacetCache, PosedHulls, overlapping_pairs, pose_hulls, separating_translation
 
 if TYPE_CHECKING:
     from data.objects.database import ObjectDatabase
@@ -66,7 +66,12 @@ class RefineConfig:
     overlapping and are pushed apart to ``clearance_m`` (below 1, so that a pair just
     separated is not pushed again for rounding).
     ``max_iterations`` separation sweeps per scale level; ``directions`` in-plane
-    directions tried per push.
+    directions tried per push. ``max_separations`` bounds the separation searches of one
+    scene (each a fraction of a second for two 30-part meshes): a poor detector's twin of
+    eleven boxes piled into each other asked for 1101 (256 s, sweeping without converging
+    at every scale level) where the shipped model's twins of the 50 grasp scenes needed
+    at most a few dozen. When the budget is spent, pairs still interpenetrating lose their
+    lower-scoring object as if no push or shrink could separate them.
     """
 
     upright: bool = True
@@ -78,6 +83,7 @@ class RefineConfig:
     shrink_step: float = 0.02
     min_scale: float = 0.85
     directions: int = 72
+    max_separations: int = 200
     drop_unresolved: bool = True
     verify: bool = True
     stability: StabilityConfig = StabilityConfig()
@@ -85,7 +91,7 @@ class RefineConfig:
     def __post_init__(self) -> None:
         if not 0 < self.min_scale <= 1 or not 0 < self.shrink_step < 1:
             raise ValueError(f"RefineConfig: need 0 < min_scale <= 1 and 0 < shrink_step < 1, got {self}")
-        if self.max_iterations < 1 or self.max_translation_m < 0 or self.clearance_m < 0:
+        if self.max_iterations < 1 or self.max_separations < 0 or self.max_translation_m < 0 or self.clearance_m < 0:
             raise ValueError(f"RefineConfig: invalid bounds {self}")
         if not 0 <= self.too_close_fraction < 1:
             raise ValueError(f"RefineConfig: too_close_fraction must be in [0, 1), got {self.too_close_fraction}")
@@ -116,6 +122,7 @@ class RefineReport:
     remaining_penetrations: list[dict] = field(default_factory=list)
     iterations: int = 0
     shrink_rounds: int = 0
+    separations: int = 0
     stability: dict | None = None
     seconds: float = 0.0
 
@@ -125,6 +132,7 @@ class RefineReport:
 
     def to_json(self) -> dict:
         return {"resolved": self.resolved, "iterations": self.iterations, "shrink_rounds": self.shrink_rounds,
+                "separations": self.separations,
                 "initial_penetrations": self.initial_penetrations,
                 "remaining_penetrations": self.remaining_penetrations,
                 "objects": [o.__dict__ for o in self.objects], "stability": self.stability, "seconds": self.seconds}
@@ -185,9 +193,9 @@ class _Body:
         return applied
 
 
-def _penetrations(bodies: list[_Body], margin: float) -> list[tuple[float, int, int]]:
+def _penetrations(bodies: list[_Body], margin: float, cache: FacetCache) -> list[tuple[float, int, int]]:
     """(depth, i, j) of every overlapping pair (hulls grown by ``margin``), deepest first."""
-    return overlapping_pairs([b.hulls for b in bodies], margin)
+    return overlapping_pairs([b.hulls for b in bodies], margin, cache)
 
 
 def _records(bodies: list[_Body], pens: list[tuple[float, int, int]], margin: float) -> list[dict]:
@@ -223,15 +231,28 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
     # A pair counts as overlapping when its hulls are closer than a share of the clearance
     # the pushes leave, so that a pair just separated is not pushed again for rounding.
     margin = cfg.too_close_fraction * cfg.clearance_m
-    report.initial_penetrations = _records(bodies, _penetrations(bodies, 0.0), 0.0)
-    pens = _penetrations(bodies, margin)
+    cache = FacetCache()  # the pushes only translate: each part pair's hull is computed once per scale
+    report.initial_penetrations = _records(bodies, _penetrations(bodies, 0.0, cache), 0.0)
+    pens = _penetrations(bodies, margin, cache)
     dropped: set[int] = set()
+    budget_spent = False
     while pens:
         for _ in range(cfg.max_iterations):
+            if report.separations >= cfg.max_separations:
+                break
             report.iterations += 1
             moved = 0.0
-            for _, i, j in pens:
-                sep = separating_translation(bodies[i].hulls, bodies[j].hulls, cfg.clearance_m, cfg.directions)
+            for _, i, j in pens[:cfg.max_separations - report.separations]:
+                report.separations += 1
+                # Farther than both may still go (each within max_translation_m of its
+                # observation) no push can separate the pair: shrinking or dropping must.
+                reach = 2 * cfg.max_translation_m + cfg.clearance_m + sum(
+                    float(np.linalg.norm(bodies[k].p[:2] - bodies[k].observed_xy)) for k in (i, j))
+                try:
+                    sep = separating_translation(bodies[i].hulls, bodies[j].hulls, cfg.clearance_m, cfg.directions,
+                                                 max_distance=reach, cache=cache)
+                except ValueError:
+                    continue
                 if sep.distance == 0:
                     continue
                 a = bodies[i].move(-0.5 * sep.vector, cfg.max_translation_m)
@@ -240,13 +261,19 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
                 bodies[i].pushes += 1
                 bodies[j].pushes += 1
                 moved += float(np.linalg.norm(a) + np.linalg.norm(b))
-            pens = [p for p in _penetrations(bodies, margin) if p[1] not in dropped and p[2] not in dropped]
+            pens = [p for p in _penetrations(bodies, margin, cache) if p[1] not in dropped and p[2] not in dropped]
             if not pens or moved < 1e-7:  # resolved, or everyone involved sits at its bound
                 break
         if not pens:
             break
         involved = {i for _, i, j in pens} | {j for _, i, j in pens}
         shrinkable = [i for i in involved if bodies[i].factor * (1 - cfg.shrink_step) >= cfg.min_scale - 1e-9]
+        if report.separations >= cfg.max_separations:
+            if not budget_spent:
+                log.warning("refine: the budget of %d separation searches is spent with %d pairs too close",
+                            cfg.max_separations, len(pens))
+                budget_spent = True
+            shrinkable = []  # out of budget: no push would follow the shrink
         if shrinkable:
             report.shrink_rounds += 1
             for i in shrinkable:
@@ -255,7 +282,7 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
         elif cfg.drop_unresolved:
             # Only an interpenetrating pair costs an object; one merely closer than the
             # margin stays as it is.
-            touching = [p for p in _penetrations(bodies, 0.0) if p[1] not in dropped and p[2] not in dropped]
+            touching = [p for p in _penetrations(bodies, 0.0, cache) if p[1] not in dropped and p[2] not in dropped]
             if not touching:
                 break
             d, i, j = touching[0]
@@ -267,9 +294,9 @@ def refine_scene(spec: SceneSpec, db: ObjectDatabase, cfg: RefineConfig = Refine
             bodies[victim].hulls = bodies[victim].hulls.translated([0.0, 0.0, 1e3])  # out of everyone's way
         else:
             break
-        pens = [p for p in _penetrations(bodies, margin) if p[1] not in dropped and p[2] not in dropped]
+        pens = [p for p in _penetrations(bodies, margin, cache) if p[1] not in dropped and p[2] not in dropped]
 
-    report.remaining_penetrations = _records(bodies, [p for p in _penetrations(bodies, 0.0)
+    report.remaining_penetrations = _records(bodies, [p for p in _penetrations(bodies, 0.0, cache)
                                                       if p[1] not in dropped and p[2] not in dropped], 0.0)
     objects = []
     for k, b in enumerate(bodies):

@@ -103,6 +103,41 @@ def test_union_of_parts_needs_the_first_free_gap():
     assert penetration_depth(a, narrow.translated(sep.vector)) == 0.0
 
 
+def test_cached_facets_follow_translations_exactly(small_db):
+    from recon.collision import FacetCache, minkowski_facets
+
+    mug, bowl = small_db.models("mug")[0], small_db.models("bowl")[0]
+    a = pose_hulls(mug, PlacedObject.from_pose("mug", mug.model_id, upright_pose(0.0, 0.0, 0.05, 0.3)))
+    b = pose_hulls(bowl, PlacedObject.from_pose("bowl", bowl.model_id, upright_pose(0.03, 0.01, 0.05, 1.1)))
+    cache = FacetCache()
+    first = separating_translation(a, b, clearance=0.004, cache=cache)
+    assert len(cache) > 0
+    for da, db_ in [([0.01, -0.02, 0.0], [0.0, 0.0, 0.0]), ([0.0, 0.0, 0.0], [-0.015, 0.005, 0.0]),
+                    ([0.002, 0.0, 0.0], [0.0, 0.03, 0.0])]:
+        ta, tb = a.translated(da), b.translated(db_)
+        assert ta.posing == a.posing and tb.posing == b.posing
+        fresh = separating_translation(ta, tb, clearance=0.004)
+        cached = separating_translation(ta, tb, clearance=0.004, cache=cache)
+        np.testing.assert_allclose(cached.vector, fresh.vector, atol=1e-12)
+        assert penetration_depth(ta, tb, 0.004, cache) == pytest.approx(penetration_depth(ta, tb, 0.004), abs=1e-12)
+        # The same planes (Qhull may list them in another order).
+        got, want = cache.facets(ta, tb, 0, 0), minkowski_facets(ta.parts[0], tb.parts[0])
+        assert len(got) == len(want)
+        gap = np.abs(got[:, None, :] - want[None, :, :]).max(axis=2)
+        assert gap.min(axis=1).max() < 1e-9
+    assert first.distance > 0
+    # A new posing (another scale or rotation) never reads the old facets.
+    assert pose_hulls(mug, PlacedObject.from_pose("mug", mug.model_id, upright_pose(0.0, 0.0, 0.05, 0.3))).posing != a.posing
+
+
+def test_a_separation_farther_than_the_caller_may_move_is_refused():
+    a = PosedHulls.from_parts([box([0, 0, 0], [0.1, 0.1, 0.1])])
+    inside = PosedHulls.from_parts([box([0.04, 0.04, 0], [0.06, 0.06, 0.1])])  # needs 6 cm
+    with pytest.raises(ValueError, match="no in-plane separation"):
+        separating_translation(a, inside, directions=8, max_distance=0.05)
+    assert separating_translation(a, inside, directions=8, max_distance=0.1).distance == pytest.approx(0.06)
+
+
 def test_model_hulls_follow_the_placement(small_db):
     m = small_db.models("can")[0]
     obj = PlacedObject.from_pose("can", m.model_id, upright_pose(0.1, -0.2, 0.3, 0.7), scale=1.5)

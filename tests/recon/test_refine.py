@@ -136,10 +136,28 @@ def test_an_inseparable_duplicate_is_dropped_not_left_inside(small_db):
     assert rep.resolved
 
 
+def test_a_spent_separation_budget_drops_the_lower_scoring_object(small_scene, small_db):
+    bad, _ = planted(small_scene, small_db, depth_target=0.006)
+    ids = [o.instance_id for o in bad.objects]
+    scores = {ids[0]: 0.3, ids[1]: 0.8}
+    # With a budget the pair is pushed apart and both stay ...
+    out, rep = refine_scene(bad, small_db, RefineConfig(verify=False), scores=scores)
+    assert rep.resolved and 0 < rep.separations <= RefineConfig().max_separations
+    assert len(out.objects) == len(bad.objects)
+    # ... without one nothing moves or shrinks, and the lower-scoring object goes.
+    out, rep = refine_scene(bad, small_db, RefineConfig(max_separations=0, verify=False), scores=scores)
+    assert rep.resolved and rep.separations == 0 and rep.shrink_rounds == 0
+    assert ids[0] not in [o.instance_id for o in out.objects]
+    assert all(c.in_plane_m == 0.0 and c.scale_factor == 1.0 for c in rep.objects)
+    assert max_penetration(out, small_db) == 0.0
+
+
 def test_config_bounds_are_checked():
     with pytest.raises(ValueError):
         RefineConfig(min_scale=0.0)
     with pytest.raises(ValueError):
         RefineConfig(max_iterations=0)
+    with pytest.raises(ValueError):
+        RefineConfig(max_separations=-1)
     with pytest.raises(ValueError, match="too_close_fraction"):
         RefineConfig(too_close_fraction=1.0)
