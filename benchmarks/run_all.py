@@ -77,6 +77,7 @@ SECTIONS: tuple[Section, ...] = (
             ("--bundle", TINY, "--out", "benchmarks/results/failures_tiny.md",
              "--json", "benchmarks/results/failures_tiny.json"), long=True),
     Section("recon", "benchmarks.bench_recon", ("--study",), long=True),
+    Section("refine", "benchmarks.bench_refine", (), long=True),
     # The shipped network's twins with recon's defaults (top-down and all views fused), as the
     # thesis builds them, and the plane baseline on the network's and on ground-truth
     # segmentation: the same 30 scenes.
