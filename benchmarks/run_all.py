@@ -78,6 +78,7 @@ SECTIONS: tuple[Section, ...] = (
              "--json", "benchmarks/results/failures_tiny.json"), long=True),
     Section("recon", "benchmarks.bench_recon", ("--study",), long=True),
     Section("refine", "benchmarks.bench_refine", (), long=True),
+    Section("demo", "benchmarks.bench_demo", (), long=True),
     # The shipped network's twins with recon's defaults (top-down and all views fused), as the
     # thesis builds them, and the plane baseline on the network's and on ground-truth
     # segmentation: the same 30 scenes.
