@@ -72,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"bench_demo: make demo failed ({rc}); its output is in {log}")
 
     demo = clone / "outputs" / "demo"
-    stages = {m.name: round(json.loads(m.read_text())["seconds"]) for m in sorted((demo / ".done").iterdir())}
+    markers = sorted((demo / ".done").iterdir(), key=lambda m: m.stat().st_mtime)  # the order they ran in
+    stages = {m.name: round(json.loads(m.read_text())["seconds"]) for m in markers}
     own, shipped = exact_row(demo / "eval/pred/summary.csv"), exact_row(demo / "shipped/eval/pred/summary.csv")
     figures = {"section": "demo", "commit": commit, "machine": machine(), "wall_minutes": round(wall / 60, 1),
                "setup_seconds": round(wall - sum(stages.values())), "stages_seconds": stages,
