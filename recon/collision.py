@@ -284,20 +284,17 @@ def plane_directions(n: int) -> np.ndarray:
     return np.stack([np.cos(a), np.sin(a), np.zeros(n)], axis=1)
 
 
-def _ray_intervals(eqs: list[np.ndarray], dirs: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) (K, P): per direction the parameter interval of the ray ``t u`` inside each
-    of the P grown polytopes ``eqs`` (inf, inf where it misses one), all pairs at once."""
-    sizes = np.array([len(e) for e in eqs])
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    eq = np.concatenate(eqs)
+def _ray_intervals(eq: np.ndarray, dirs: np.ndarray, clearance: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per direction the parameter interval (lo, hi) of the ray ``t u`` inside the grown
+    polytope ``eq`` ((inf, inf) where the ray misses it)."""
     nu = dirs @ eq[:, :3].T  # (K, F)
     rhs = -(eq[:, 3] - clearance)  # n . (t u) <= rhs
     with np.errstate(divide="ignore", invalid="ignore"):
         bound = rhs[None, :] / nu
-    upper = np.minimum.reduceat(np.where(nu > 1e-12, bound, np.inf), starts, axis=1)
-    lower = np.maximum.reduceat(np.where(nu < -1e-12, bound, -np.inf), starts, axis=1)
+    upper = np.where(nu > 1e-12, bound, np.inf).min(axis=1)
+    lower = np.where(nu < -1e-12, bound, -np.inf).max(axis=1)
     # A facet parallel to the ray that the origin is outside of excludes the whole ray.
-    blocked = np.maximum.reduceat(((np.abs(nu) <= 1e-12) & (rhs[None, :] < 0)).astype(np.int8), starts, axis=1) > 0
+    blocked = np.any((np.abs(nu) <= 1e-12) & (rhs[None, :] < 0), axis=1)
     lower = np.maximum(lower, 0.0)
     empty = blocked | (lower >= upper)
     return np.where(empty, np.inf, lower), np.where(empty, np.inf, upper)
@@ -331,20 +328,23 @@ def separating_translation(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
         close = _boxes_close(a, b, clearance + margin)
         z_overlap = (b.lo[None, :, 2] < a.hi[:, None, 2] + clearance) & (a.lo[:, None, 2] < b.hi[None, :, 2] + clearance)
         pairs = list(zip(*np.nonzero(close & z_overlap), strict=True))
-        eqs = []
+        los, his = [], []
         for i, j in pairs:
             # Parts farther apart than the margin cannot be reached by a shorter move.
             if _lower_bound(a, b, i, j, clearance + margin, cache) > clearance + margin:
                 continue
             # Translating B by d overlaps A iff d lies in A - B.
             eq = _facets(a, b, i, j, cache)
-            if eq is not None:
-                eqs.append(eq)
-        lo, hi = _ray_intervals(eqs, dirs, clearance) if eqs else (np.zeros((len(dirs), 0)),) * 2
-        hit = np.isfinite(hi).any(axis=0)  # pairs that some ray of the fan meets
-        lo, hi = lo[:, hit], hi[:, hit]
-        if not hit.any():
+            if eq is None:
+                continue
+            lo, hi = _ray_intervals(eq, dirs, clearance)
+            if np.isfinite(hi).any():  # a pair that no ray of the fan meets constrains nothing
+                los.append(lo)
+                his.append(hi)
+        if not los:
             return Separation(np.zeros(3), 0.0, len(pairs))
+        lo = np.stack(los, axis=1)  # (K, P)
+        hi = np.stack(his, axis=1)
         cand = np.concatenate([np.zeros((len(dirs), 1)), np.where(np.isfinite(hi), hi, np.nan)], axis=1)  # (K, C)
         inside = (lo[:, None, :] <= cand[:, :, None]) & (cand[:, :, None] < hi[:, None, :] - 1e-12)
         feasible = ~inside.any(axis=2) & np.isfinite(cand)

@@ -68,10 +68,11 @@ class RefineConfig:
     ``max_iterations`` separation sweeps per scale level; ``directions`` in-plane
     directions tried per push. ``max_separations`` bounds the separation searches of one
     scene (each a fraction of a second for two 30-part meshes): a poor detector's twin of
-    eleven boxes piled into each other asked for 1101 (256 s, sweeping without converging
-    at every scale level) where the shipped model's twins of the 50 grasp scenes needed
-    at most a few dozen. When the budget is spent, pairs still interpenetrating lose their
-    lower-scoring object as if no push or shrink could separate them.
+    eleven boxes piled into each other asked for 1101 (233 s, sweeping without converging
+    at every scale level; 76 s with the budget, ``benchmarks/results/refine.md``) where the
+    shipped model's twins of the 50 grasp scenes needed at most five sweeps. When the budget
+    is spent, pairs still interpenetrating lose their lower-scoring object as if no push or
+    shrink could separate them.
     """
 
     upright: bool = True
