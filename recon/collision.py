@@ -166,16 +166,6 @@ class FacetCache:
         return bound
 
 
-def _facets(a: PosedHulls, b: PosedHulls, i: int, j: int, cache: FacetCache | None) -> np.ndarray | None:
-    return minkowski_facets(a.parts[i], b.parts[j]) if cache is None else cache.facets(a, b, i, j)
-
-
-def _lower_bound(a: PosedHulls, b: PosedHulls, i: int, j: int, stop_above: float, cache: FacetCache | None) -> float:
-    if cache is None:
-        return separation_lower_bound(a.parts[i], b.parts[j], stop_above)
-    return cache.lower_bound(a, b, i, j, stop_above)
-
-
 _SUBSETS = {k: [c for r in range(1, k + 1) for c in itertools.combinations(range(k), r)] for k in range(1, 5)}
 
 
@@ -245,6 +235,7 @@ def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
     With ``clearance`` > 0 the parts are grown by that gap first, so a positive value then
     also flags parts closer than ``clearance``. ``cache`` reuses facets across calls.
     """
+    cache = FacetCache() if cache is None else cache
     depth = 0.0
     lo_a, hi_a = a.box
     lo_b, hi_b = b.box
@@ -252,9 +243,9 @@ def penetration_depth(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
         return 0.0
     close = _boxes_close(a, b, clearance)
     for i, j in zip(*np.nonzero(close), strict=True):
-        if _lower_bound(a, b, i, j, clearance, cache) > clearance:
+        if cache.lower_bound(a, b, i, j, clearance) > clearance:
             continue
-        eq = _facets(a, b, i, j, cache)
+        eq = cache.facets(a, b, i, j)
         if eq is None:
             continue
         c = eq[:, 3] - clearance
@@ -319,8 +310,9 @@ def separating_translation(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
     so the margin doubles until the answer is shorter than it (exact up to the direction
     fan). ``ValueError`` if no separation within ``max_distance`` exists (a caller that can
     move only so far should say so here: the search's cost grows with the distance).
-    ``cache`` reuses part-pair facets across calls.
+    ``cache`` reuses part-pair facets across calls (and, without one, across the margins).
     """
+    cache = FacetCache() if cache is None else cache
     dirs = plane_directions(directions)
     margin = start_margin
     while True:
@@ -331,10 +323,10 @@ def separating_translation(a: PosedHulls, b: PosedHulls, clearance: float = 0.0,
         los, his = [], []
         for i, j in pairs:
             # Parts farther apart than the margin cannot be reached by a shorter move.
-            if _lower_bound(a, b, i, j, clearance + margin, cache) > clearance + margin:
+            if cache.lower_bound(a, b, i, j, clearance + margin) > clearance + margin:
                 continue
             # Translating B by d overlaps A iff d lies in A - B.
-            eq = _facets(a, b, i, j, cache)
+            eq = cache.facets(a, b, i, j)
             if eq is None:
                 continue
             lo, hi = _ray_intervals(eq, dirs, clearance)

@@ -13,8 +13,8 @@ slightly tilted objects, and neighbours whose estimated sizes made their meshes 
    by the smallest translation in the table plane
    (:func:`recon.collision.separating_translation`, exact for the convex parts), split
    equally between the two, Gauss-Seidel over the pairs, deepest first, for up to
-   ``max_iterations`` sweeps. No object moves farther than ``max_translation_m`` from its
-   observed position. Pairs still overlapping then shrink uniformly by ``shrink_step`` (at
+   ``max_iterations`` sweeps (and ``max_separations`` searches in all). No object moves
+   farther than ``max_translation_m`` from its observed position. Pairs still overlapping then shrink uniformly by ``shrink_step`` (at
    most down to ``min_scale`` of the matched size) and the sweeps resume. An interpenetrating
    pair that even this cannot separate loses its lower-scoring object (``drop_unresolved``),
    so the result is always free of penetration; a pair left only closer than the clearance
