@@ -177,7 +177,9 @@ def main(argv: list[str] | None = None) -> int:
         "its voting; \"on\": with the tabletop prior (`posenet/tabletop.py`: every box within 30° of the RANSAC "
         "table normal turned upright and set on the table, its height at least its points' 98 % height, its axis "
         "and width fitted to its points as a body of revolution with the sensor's gains, each mug turned to the "
-        "handle found among its points; sampled points, then full-resolution pixels; hidden handles point away "
+        "handle found among its points; sampled points, then full-resolution pixels; from above, a handle's "
+        "free space, each mug's axis from the ring of dropped depth round its rim, and the mugs no detection holds "
+        "recovered from those rings (`posenet/rim_ring.py`, `posenet/recover.py`); hidden handles point away "
         "from the camera).",
         "",
         header,

@@ -459,8 +459,8 @@ def diagnose_frame(predictor: Any, frame: Frame, *, depth: DepthChoice = "noisy"
     outputs, voted = predictor.infer([prepared], dropped=dropped)
     voted = voted[0]
     dets = predictor.detections(d, frame.intrinsics, prepared, voted, dense=False)
-    by_instance = {int(det.instance_id): i for i, det in enumerate(dets)}
-    detected = [by_instance.get(k + 1, -1) for k in range(len(voted))]
+    by_voted = {det.info["voted_index"]: i for i, det in enumerate(dets) if det.info.get("voted_index") is not None}
+    detected = [by_voted.get(k, -1) for k in range(len(voted))]
     cands = candidates_of(voted, dropped, detected)
     elevation = camera_elevation_deg(frame.camera_pose)
     return diagnose_points(

@@ -6,7 +6,7 @@ dicts only: loading it runs no code)::
 
     {
       "format": "tabletop-twin/ffb6d-8obb-bundle",   # BUNDLE_FORMAT
-      "format_version": "1.4",                       # BUNDLE_FORMAT_VERSION (major.minor)
+      "format_version": "1.5",                       # BUNDLE_FORMAT_VERSION (major.minor)
       "package_version": "0.1.0",                    # tabletop-twin that wrote it
       "network": {...},        # FFB6DConfig.to_dict()
       "inputs": {"image_size": [w, h], "n_points": n, "min_depth": m, "max_depth": m},

@@ -12,7 +12,10 @@ out, in one direction.
 :func:`free_space_handle` walks out from the body axis in ``free_space_bins`` azimuths, in
 the table plane, at two heights of the handle (``free_space_heights`` of the body's height):
 each point is projected into the depth image, and it is *free* where the pixel's depth lies
-more than ``free_space_tolerance_m`` beyond it at both heights. An azimuth's extent is the
+more than ``free_space_tolerance_m`` beyond it and the pixel sees the table (its depth at
+most ``free_space_table_tolerance_m`` short of the table's), at both heights: the inside of a
+neighbouring mug lies beyond the point too, but is not free (its floor stands a centimetre
+above the table), so a neighbour that touches the mug is not taken for its handle. An azimuth's extent is the
 first distance from the axis with two free steps in a row (none within the search: a
 neighbour or the image's edge blocks it, and the azimuth takes no part). The handle is the
 azimuth whose extent, smoothed over five bins, exceeds the median extent by the most, if by
@@ -57,6 +60,7 @@ class FreeSpaceSettings(Protocol):
     free_space_step_m: float
     free_space_bins: int
     free_space_min_excess_m: float
+    free_space_table_tolerance_m: float
     reach_factor: float
     beyond_m: float
 
@@ -91,7 +95,10 @@ def free_extents(body: UprightBody, depth: np.ndarray, K: np.ndarray, prior: Fre
         inside = ahead & (u >= 0) & (u < W) & (v >= 0) & (v < H)
         seen = np.zeros_like(z)
         seen[inside] = depth[v[inside], u[inside]]
-        free &= seen > z + prior.free_space_tolerance_m
+        rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(z)], axis=-1)
+        along = rays @ n
+        table_depth = (n @ body.axis) / np.where(np.abs(along) > 1e-9, along, 1e-9)
+        free &= (seen > z + prior.free_space_tolerance_m) & (seen > table_depth - prior.free_space_table_tolerance_m)
     twice = free[:, :-1] & free[:, 1:]
     return np.where(twice.any(1), rho[np.argmax(twice, 1)], np.inf)
 

@@ -13,7 +13,11 @@ Steps per image:
    the bundle's tabletop prior when it has one (:mod:`posenet.tabletop`); with the prior,
    each box it set on the table is fitted again to its full-resolution pixels (those of
    step 3), and each mug's handle looked for among them,
-   :func:`posenet.tabletop.refine_on_pixels`, whatever ``dense`` says;
+   :func:`posenet.tabletop.refine_on_pixels`, whatever ``dense`` says; in a view from above,
+   the mugs that the rings of dropped depth round their rims show and no detection holds are
+   added (:func:`posenet.recover.recover_top_down_mugs`; their ``points`` are the pixels
+   inside their boxes, ``num_points_sampled`` 0, ``info["voted_index"]`` None, where a
+   network detection's is its index among the voted instances);
 3. dense instance points: every valid depth pixel of the *original* image is back-projected
    with the original intrinsics and takes the instance label of its nearest sampled point
    (3D, ``scipy.spatial.cKDTree``) if that point is within ``dense_radius``; a pixel whose
@@ -42,6 +46,7 @@ from posenet.detection import Detection
 from posenet.export import bundle_configs, bundle_from_checkpoint, check_bundle, read_torch_file
 from posenet.network import FFB6D, FFB6DConfig
 from posenet.pixels import auto_dense_radius, propagate_labels
+from posenet.recover import recover_top_down_mugs
 from posenet.tabletop import refine_on_pixels
 from posenet.voting import DroppedInstance, VotedInstance, VotingConfig, vote_poses
 
@@ -193,11 +198,14 @@ class Predictor:
             labels_s[v.point_indices] = k + 1
         radius = self.dense_radius if self.dense_radius is not None else auto_dense_radius(xyz_s)
         on_table = self.voting.tabletop is not None and any(v.table is not None for v in voted)
+        origins: list[int | None] = list(range(len(voted)))
         if (dense or on_table) and voted:
             pix_label, pix_xyz = propagate_labels(depth, K, xyz_s, labels_s, radius, self.inputs)
             if on_table:
                 dense_points = [pix_xyz[pix_label == k + 1] for k in range(len(voted))]
                 voted = refine_on_pixels(voted, dense_points, self.voting.tabletop, depth, K)
+                voted, pix_label, origins = recover_top_down_mugs(voted, pix_label, pix_xyz, depth, K,
+                                                                  self.voting.tabletop)
         if not (dense and voted):
             pix_label = pix_xyz = None
             w, h = self.inputs.image_size
@@ -222,6 +230,7 @@ class Predictor:
                 "dense_radius": float(radius),
                 "voted_corners": v.corners.tolist(),
                 "centre_vote": np.asarray(v.centre_vote).tolist(),
+                "voted_index": origins[k],
             }
             out.append(Detection(class_id=v.class_id, score=v.score, sRT=v.sRT, scales=v.scales, points=points,
                                  mask=mask, handle_visible=None, instance_id=k + 1, info=info))

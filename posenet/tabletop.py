@@ -43,7 +43,11 @@ constraints that the camera-frame points of one sample already contain (steps 1-
    most ``body_max_points`` of them for the fit; ``dense_handle_min_points`` for a handle).
    A handle found there replaces the sample's answer. Where none is and the camera looks
    down on the mug, the handle is where the depth image shows no table round it
-   (:mod:`posenet.free_space`): from above, a handle's thin top loses its depth.
+   (:mod:`posenet.free_space`): from above, a handle's thin top loses its depth. Seen from
+   within ``ring_max_tilt_deg`` of the table normal, a mug's axis and radius come from the
+   ring of dropped depth round its rim instead when the fit lies ``ring_min_shift_m`` or more
+   from it (:func:`ring_body`, :mod:`posenet.rim_ring`): from above, the points are mostly
+   the mug's inside, and a fit to them can miss the axis by a centimetre or two.
 
 All positions are in the camera frame (OpenCV), metres. The prior changes only ``sRT`` and
 ``scales`` of a detection; its points, corners, score and centre vote stay as voted.
@@ -61,6 +65,7 @@ from scipy.optimize import least_squares
 from data.conventions import CATEGORY_IDS, CATEGORY_NAMES, MUG_CLASS_ID
 from data.rotations import plane_basis, rodrigues
 from data.sampling import fit_dominant_plane
+from posenet import rim_ring
 from posenet.free_space import free_space_handle
 
 
@@ -133,6 +138,35 @@ class TabletopPrior:
         free_space_bins: azimuths probed.
         free_space_min_excess_m: the handle's azimuth reaches at least this much further
             than the median one.
+        free_space_table_tolerance_m: a probe is free only where its pixel sees the table
+            (its depth at most this much short of the table's there): the inside of a
+            neighbouring mug lies beyond the probe too, and is not free.
+        ring_max_tilt_deg: the rim-ring steps (:mod:`posenet.rim_ring`) run for a camera
+            within this angle of the table normal; 0 never. 12: on every 16th training
+            frame (all views) 25 lowered the mug 5°5cm AP (58.9 -> 54.4), 12 raised it
+            (-> 61.5): further off, the rim's image is no circle.
+        ring_min_shift_m: a detected mug's axis moves to its rim ring's when the two lie this
+            far apart or more (and less than half a radius): closer, the point fit is as good.
+        ring_min_coverage: fewest of 36 azimuth sectors round a ring that hold its pixels.
+        ring_radius_gain: the body's radius is the ring's (its middle: the rim) times this.
+        ring_recover: add the mugs whose floor and ring show and no detection holds
+            (:func:`posenet.recover.recover_top_down_mugs`).
+        ring_floor_height_m: a mug's floor seen from above lies less than this above the
+            table (the procedural mugs' bases are 6-11 mm thick).
+        ring_floor_area_m2: metric area of a floor patch (a mug's inside seen from above).
+        ring_enclosed: fewest of the pixels just round a floor patch that are invalid.
+        ring_radius_range_m: a recovered mug's radius lies in this range.
+        ring_default_height_m: a recovered mug's height when its rim shows no valid pixels
+            (the procedural mugs' median).
+        ring_height_range_m: a recovered mug's height is clipped to this range.
+        ring_reach_m: a recovered mug's handle reach beyond the body (the procedural mugs':
+            22-33 mm from the mid-wall).
+        ring_same_fraction: a detection whose axis lies within this many rim radii of a
+            ring's already holds that mug.
+        ring_score: the score of a recovered mug that replaces no detection.
+
+        The ``ring_*`` defaults were chosen on the 80 top-down training frames of
+        ``configs/data/bench.yaml`` (on them every floor patch whose ring fits was a mug).
     """
 
     max_tilt_deg: float = 30.0
@@ -168,6 +202,21 @@ class TabletopPrior:
     free_space_step_m: float = 0.0015
     free_space_bins: int = 72
     free_space_min_excess_m: float = 0.008
+    free_space_table_tolerance_m: float = 0.006
+    ring_max_tilt_deg: float = 12.0
+    ring_min_shift_m: float = 0.005
+    ring_min_coverage: float = 0.75
+    ring_radius_gain: float = 1.035
+    ring_recover: bool = True
+    ring_floor_height_m: float = 0.02
+    ring_floor_area_m2: tuple[float, float] = (0.0008, 0.009)
+    ring_enclosed: float = 0.6
+    ring_radius_range_m: tuple[float, float] = (0.028, 0.058)
+    ring_default_height_m: float = 0.097
+    ring_height_range_m: tuple[float, float] = (0.07, 0.13)
+    ring_reach_m: float = 0.028
+    ring_same_fraction: float = 0.5
+    ring_score: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.0 < self.max_tilt_deg <= 90.0:
@@ -193,6 +242,20 @@ class TabletopPrior:
             raise ValueError(f"TabletopPrior: free_space_max_tilt_deg must be in [0, 90], got {self.free_space_max_tilt_deg}")
         if self.free_space_bins < 8:
             raise ValueError(f"TabletopPrior: free_space_bins must be >= 8, got {self.free_space_bins}")
+        for name in ("ring_min_shift_m", "ring_radius_gain", "ring_floor_height_m", "ring_default_height_m",
+                     "ring_reach_m", "free_space_table_tolerance_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"TabletopPrior: {name} must be > 0, got {getattr(self, name)}")
+        for name in ("ring_min_coverage", "ring_enclosed", "ring_same_fraction", "ring_score"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"TabletopPrior: {name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0.0 <= self.ring_max_tilt_deg <= 90.0:
+            raise ValueError(f"TabletopPrior: ring_max_tilt_deg must be in [0, 90], got {self.ring_max_tilt_deg}")
+        for name in ("ring_floor_area_m2", "ring_radius_range_m", "ring_height_range_m"):
+            pair = tuple(float(v) for v in getattr(self, name))
+            if len(pair) != 2 or not 0.0 < pair[0] < pair[1]:
+                raise ValueError(f"TabletopPrior: {name} must be (lo, hi) with 0 < lo < hi, got {getattr(self, name)}")
+            object.__setattr__(self, name, pair)
         for name in ("axis_shift_gain", "reach_gain", "body_min_height_m", "min_reach_ratio", "free_space_band_m",
                      "free_space_min_excess_m"):
             if not getattr(self, name) >= 0:
@@ -421,6 +484,27 @@ def sensor_corrected(body: Body, prior: TabletopPrior) -> Body:
     return replace(body, axis=axis, radius=radius)
 
 
+def ring_body(body: Body, table: np.ndarray, depth: np.ndarray, K: np.ndarray, prior: TabletopPrior) -> Body | None:
+    """A mug's ``body`` with the axis and radius of its rim ring (:mod:`posenet.rim_ring`),
+    seen within ``ring_max_tilt_deg`` of the table normal; None when the ring does not
+    fit (``ring_min_coverage``) or lies less than ``ring_min_shift_m`` or more than half a
+    radius from the body's axis. ``table`` (4,) is ``(n, d)``; ``depth`` (H, W) metres, 0
+    invalid; ``K`` its intrinsics. The ring's is the object's radius (times
+    ``ring_radius_gain``): no sensor correction follows."""
+    n, d = body.R[:, 1], float(table[3])
+    if not rim_ring.looks_down(n, prior.ring_max_tilt_deg, sight=body.axis):
+        return None
+    rim = body.axis + body.height * n
+    centre = np.array([K[0, 0] * rim[0] / rim[2] + K[0, 2], K[1, 1] * rim[1] / rim[2] + K[1, 2]])
+    ring = rim_ring.fit_rim_ring(np.asarray(depth) <= 0, centre, K[0, 0] * body.radius / rim[2])
+    if ring is None or ring.coverage < prior.ring_min_coverage:
+        return None
+    axis, radius = rim_ring.rim_axis(ring, body.height, K, n, d)
+    if not prior.ring_min_shift_m <= float(np.linalg.norm(axis - body.axis)) < 0.5 * body.radius:
+        return None
+    return replace(body, axis=axis, radius=radius * prior.ring_radius_gain)
+
+
 def turned_to_handle(body: Body, points: np.ndarray, loose: np.ndarray, prior: TabletopPrior) -> tuple[Body, bool]:
     """A mug's ``body`` turned about its axis so that x points at the handle found among its
     ``points`` (M, 3) and ``loose`` (K, 3) (the sample's points no detection holds: a thin
@@ -542,12 +626,17 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
             fitted = fitted_body(body, raised, dense)
         if fitted is not None:
             body = fitted
+        ringed = None
+        if inst.class_id == MUG_CLASS_ID and depth is not None:
+            ringed = ring_body(body, inst.table, depth, intrinsics, prior)
+            if ringed is not None:
+                body = ringed
         found = False
         if inst.class_id == MUG_CLASS_ID:
             turned, found = turned_to_handle(body, pts, np.zeros((0, 3)), dense)
             if found:
                 body = turned
-        if fitted is not None:
+        if fitted is not None and ringed is None:
             body = sensor_corrected(body, prior)
         if inst.class_id == MUG_CLASS_ID and not found and depth is not None and prior.free_space_max_tilt_deg > 0:
             direction = free_space_handle(body, depth, intrinsics, prior)

@@ -17,8 +17,9 @@ except metadata.PackageNotFoundError:  # pragma: no cover - running from a sourc
     __version__ = "0.0.0+unknown"
 
 BUNDLE_FORMAT = "tabletop-twin/ffb6d-8obb-bundle"
-BUNDLE_FORMAT_VERSION = "1.4"  # 1.1: voting.tabletop (posenet.tabletop), optional; 1.2: its body-fit fields;
-#                               1.3: its body_min_height_m; 1.4: its min_reach_ratio and free_space_* fields
+BUNDLE_FORMAT_VERSION = "1.5"  # 1.1: voting.tabletop (posenet.tabletop), optional; 1.2: its body-fit fields;
+#                               1.3: its body_min_height_m; 1.4: its min_reach_ratio and free_space_* fields;
+#                               1.5: its ring_* fields and free_space_table_tolerance_m
 
 
 def major(version: str) -> int:

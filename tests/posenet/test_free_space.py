@@ -3,58 +3,19 @@ image of a camera 0.8 m above a table, looking straight down."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from top_down_mugs import TABLE_Z, K, N, handle_dir, mug_body, mug_depth, mugs_depth
 
 from data.conventions import MUG_CLASS_ID, backproject
 from data.rotations import vector_angle_deg
 from posenet.free_space import free_space_handle, looks_down_on
-from posenet.tabletop import Body, TabletopPrior, refine_on_pixels
+from posenet.tabletop import TabletopPrior, refine_on_pixels
 from posenet.voting import VotedInstance
 
-K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
-TABLE_Z = 0.8  # depth of the table (m)
-N = np.array([0.0, 0.0, -1.0])  # table normal, toward the camera
-RADIUS, HEIGHT, REACH = 0.04, 0.09, 0.025
 PRIOR = TabletopPrior()
-
-
-def handle_dir(yaw_deg: float) -> np.ndarray:
-    a = math.radians(yaw_deg)
-    return np.array([math.cos(a), math.sin(a), 0.0])
-
-
-def mug_depth(axis_xy: tuple[float, float], yaw_deg: float | None) -> np.ndarray:
-    """Depth image (480, 640) of the table with an upright mug whose axis stands at
-    ``axis_xy`` (camera x, y on the table): the rim, the outer wall and the handle (pointing
-    along ``yaw_deg``; None: no handle) give no depth, as SimKinect's edge filter leaves them
-    seen from above; the inside bottom is seen 1 cm above the table."""
-    v, u = np.mgrid[0:480, 0:640].astype(np.float64)
-    rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
-    depth = np.full(u.shape, TABLE_Z)
-    blocked = np.zeros(u.shape, dtype=bool)
-    axis = np.array([*axis_xy])
-    for h in np.linspace(0.0, HEIGHT, 19):  # the ray at each height above the table
-        xy = rays[..., :2] * (TABLE_Z - h) - axis
-        r = np.linalg.norm(xy, axis=-1)
-        blocked |= (r <= RADIUS + 0.004) & (r >= RADIUS - 0.008)  # rim and wall, with the edge band
-        if yaw_deg is not None and 0.015 <= h <= 0.085:
-            d = handle_dir(yaw_deg)[:2]
-            along, across = xy @ d, xy @ np.array([-d[1], d[0]])
-            blocked |= (along > RADIUS) & (along < RADIUS + REACH + 0.004) & (np.abs(across) < 0.009)
-    inside = np.linalg.norm(rays[..., :2] * (TABLE_Z - 0.01) - axis, axis=-1) < RADIUS - 0.008
-    depth[inside] = TABLE_Z - 0.01
-    depth[blocked] = 0.0
-    return depth.astype(np.float32)
-
-
-def mug_body(axis_xy: tuple[float, float], x_dir: np.ndarray) -> Body:
-    x = x_dir / np.linalg.norm(x_dir)
-    return Body(axis=np.array([axis_xy[0], axis_xy[1], TABLE_Z]), radius=RADIUS, reach=REACH,
-                R=np.stack([x, N, np.cross(x, N)], axis=1), height=HEIGHT, class_id=MUG_CLASS_ID)
 
 
 @pytest.mark.parametrize("yaw_deg", [0.0, 65.0, 170.0, -100.0])
@@ -103,3 +64,16 @@ def test_bad_free_space_settings_are_refused_by_name():
                          ("free_space_step_m", 0.0), ("free_space_bins", 4), ("free_space_band_m", -0.01)):
         with pytest.raises(ValueError, match=field):
             TabletopPrior(**{field: value})
+
+
+def test_a_touching_neighbour_is_not_taken_for_the_handle():
+    """A handle-less mug touching a neighbour: seen through the gap, the neighbour's floor lies
+    beyond the probes as the table does, but a centimetre above the table, so it is not free
+    and the neighbour's azimuth takes no part; counting it free (the old test, kept by a
+    huge ``free_space_table_tolerance_m``) makes the neighbour a handle."""
+    axis_xy, neighbour = (0.0, 0.0), (2 * 0.04 + 0.004, 0.0)
+    depth = mugs_depth([(axis_xy, None), (neighbour, None)])
+    body = mug_body(axis_xy, handle_dir(90.0))
+    assert free_space_handle(body, depth, K, PRIOR) is None
+    old = free_space_handle(body, depth, K, replace(PRIOR, free_space_table_tolerance_m=10.0))
+    assert old is not None and vector_angle_deg(old, handle_dir(0.0)) < 30.0
