@@ -13,11 +13,12 @@ out, in one direction.
 the table plane, at two heights of the handle (``free_space_heights`` of the body's height):
 each point is projected into the depth image, and it is *free* where the pixel's depth lies
 more than ``free_space_tolerance_m`` beyond it and the pixel sees the table (its depth at
-most ``free_space_table_tolerance_m`` short of the table's), at both heights: the inside of a
-neighbouring mug lies beyond the point too, but is not free (its floor stands a centimetre
-above the table), so a neighbour that touches the mug is not taken for its handle. An azimuth's extent is the
-first distance from the axis with two free steps in a row (none within the search: a
-neighbour or the image's edge blocks it, and the azimuth takes no part). The handle is the
+most ``free_space_table_tolerance_m`` short of the table's), at both heights: the inside of
+a neighbouring mug lies beyond the point too, but is not free (its floor stands a
+centimetre above the table), so a neighbour that touches the mug is not taken for its
+handle. An azimuth's extent is the first distance from the axis with two free steps in a
+row (none within the search: a neighbour or the image's edge blocks it, and the azimuth
+takes no part). The handle is the
 azimuth whose extent, smoothed over five bins, exceeds the median extent by the most, if by
 ``free_space_min_excess_m``; its direction is the mean of the bins around it whose excess is
 at least half the peak's.

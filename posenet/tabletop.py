@@ -601,8 +601,10 @@ def refine_on_pixels(instances: Sequence, pixel_points: Sequence[np.ndarray], pr
     depth's flying pixels at silhouettes stay out. A detection that the prior set on the
     table (``table`` not None) with ``dense_min_points`` pixels is fitted again, on its
     pixels ``body_min_height_m`` or more above the table (the sensor correction applies to
-    the new fit, once; the handle's reach is kept); a mug is turned
-    to a handle found with ``dense_handle_min_points``, or, where none is and the camera
+    the new fit, once; the handle's reach is kept); a mug seen from above takes the axis of
+    the ring of dropped depth round its rim where the fit strays from it (:func:`ring_body`;
+    then no sensor correction); a mug is turned to a handle found with
+    ``dense_handle_min_points``, or, where none is and the camera
     looks down on it, to the handle that the free space round it shows in ``depth`` (H, W,
     metres, 0 invalid; ``intrinsics`` its 3x3 matrix), :func:`posenet.free_space.free_space_handle`.
     Any other detection is returned as it is.

@@ -111,11 +111,11 @@ def test_predict_returns_detections_in_the_original_image():
     with torch.no_grad():
         voted = vote_poses(pred.network(batch), batch["cloud"], pred.voting)[0]
     assert [d.class_id for d in dets] == [v.class_id for v in voted]
-    for d, v in zip(dets, voted, strict=True):
+    for k, (d, v) in enumerate(zip(dets, voted, strict=True)):
         np.testing.assert_allclose(d.sRT, v.sRT)
         np.testing.assert_allclose(d.scales, v.scales)
         assert d.score == v.score and d.info["fit_rmse"] == v.fit_rmse
-        assert d.info["num_points_sampled"] == len(v.point_indices)
+        assert d.info["num_points_sampled"] == len(v.point_indices) and d.info["voted_index"] == k
     xyz_full = backproject(depth, K)
     masks = np.stack([d.mask for d in dets])
     assert masks.shape[1:] == depth.shape  # the original resolution, not the network's
