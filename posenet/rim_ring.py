@@ -119,8 +119,8 @@ def floor_seeds(depth: np.ndarray, heights: np.ndarray, K: np.ndarray, prior: Ri
     for index, box in enumerate(ndimage.find_objects(labels), start=1):
         if box is None or box[0].start == 0 or box[1].start == 0 or box[0].stop == H or box[1].stop == W:
             continue
-        rows = slice(box[0].start - 2, box[0].stop + 2)
-        cols = slice(box[1].start - 2, box[1].stop + 2)
+        rows = slice(max(box[0].start - 2, 0), box[0].stop + 2)  # a margin for the ring round it
+        cols = slice(max(box[1].start - 2, 0), box[1].stop + 2)
         patch = labels[rows, cols] == index
         pixels = int(patch.sum())
         z = float(np.median(depth[rows, cols][patch]))
