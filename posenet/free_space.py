@@ -37,6 +37,7 @@ from typing import Protocol
 import numpy as np
 
 from data.rotations import plane_basis
+from posenet.rim_ring import looks_down
 
 
 class UprightBody(Protocol):
@@ -69,8 +70,7 @@ class FreeSpaceSettings(Protocol):
 def looks_down_on(body: UprightBody, prior: FreeSpaceSettings) -> bool:
     """Whether the camera (the origin) sees ``body`` within ``free_space_max_tilt_deg`` of
     the table normal."""
-    sight = body.axis / max(float(np.linalg.norm(body.axis)), 1e-12)
-    return float(-sight @ body.R[:, 1]) >= math.cos(math.radians(prior.free_space_max_tilt_deg))
+    return looks_down(body.R[:, 1], prior.free_space_max_tilt_deg, sight=body.axis)
 
 
 def free_extents(body: UprightBody, depth: np.ndarray, K: np.ndarray, prior: FreeSpaceSettings,

@@ -15,8 +15,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from data.conventions import MUG_CLASS_ID, box_corners
+from data.conventions import MUG_CLASS_ID
 from posenet.free_space import free_space_handle
+from posenet.metrics.iou3d import box_corners_batch
 from posenet.rim_ring import fit_rim_ring, floor_seeds, looks_down, rim_axis, ring_height
 from posenet.tabletop import Body, TabletopPrior, body_of, inside_any_box, turned_to_handle, turned_toward
 from posenet.voting import VotedInstance
@@ -76,7 +77,7 @@ def recover_top_down_mugs(instances: Sequence[VotedInstance], labels: np.ndarray
     next_label = len(instances) + 1
     dense = replace(prior, handle_min_points=prior.dense_handle_min_points)
     for centre, radius in floor_seeds(depth, heights, K, prior):
-        ring = fit_rim_ring(~valid, centre, 1.15 * radius)
+        ring = fit_rim_ring(depth, centre, 1.15 * radius)
         if ring is None or ring.coverage < prior.ring_min_coverage:
             continue
         h = ring_height(ring, heights, depth, prior)
@@ -110,7 +111,7 @@ def recover_top_down_mugs(instances: Sequence[VotedInstance], labels: np.ndarray
                 body = turned_toward(body, direction)
         sRT, scales = body.box()
         mug = VotedInstance(class_id=MUG_CLASS_ID, score=float(score), sRT=sRT, scales=scales,
-                            point_indices=np.zeros(0, dtype=np.int64), corners=_corners(sRT, scales),
+                            point_indices=np.zeros(0, dtype=np.int64), corners=box_corners_batch(sRT[None], scales[None])[0],
                             centre_vote=sRT[:3, 3].copy(), table=np.array([*n, d]))
         labels[np.isin(labels, piece_labels)] = 0
         mine = free_pixels & (labels == 0)
@@ -136,7 +137,3 @@ def _axis_offset(inst, axis: np.ndarray, n: np.ndarray) -> float:
     e = body_of(inst.sRT, inst.scales, inst.class_id).axis - axis
     return float(np.linalg.norm(e - (e @ n) * n))
 
-
-def _corners(sRT: np.ndarray, scales: np.ndarray) -> np.ndarray:
-    """(8, 3) camera-frame corners of a NOCS-form box, in the NOCS corner order."""
-    return box_corners(scales) @ sRT[:3, :3].T + sRT[:3, 3]

@@ -66,16 +66,15 @@ def looks_down(n: np.ndarray, max_tilt_deg: float, sight: np.ndarray | None = No
     return float(-sight @ np.asarray(n)) >= math.cos(math.radians(max_tilt_deg))
 
 
-def fit_rim_ring(invalid: np.ndarray, centre: np.ndarray, radius: float, loss_px: float = 1.5,
+def fit_rim_ring(depth: np.ndarray, centre: np.ndarray, radius: float, loss_px: float = 1.5,
                  passes: int = 3) -> RimRing | None:
-    """The circle through the invalid pixels round ``centre`` (2,) and ``radius`` (pixels), a
-    first guess; ``invalid`` (H, W) bool. Each of ``passes`` soft-L1 fits (scale ``loss_px``)
-    takes the pixels between 0.55 and 1.5 radii of the last fit, so that the floor's edge, a
-    handle and a neighbour's ring weigh little. None when fewer than 20 pixels lie there."""
-    H, W = invalid.shape
-    v0, u0 = max(int(centre[1] - 2 * radius), 0), max(int(centre[0] - 2 * radius), 0)
-    v1, u1 = min(int(centre[1] + 2 * radius) + 1, H), min(int(centre[0] + 2 * radius) + 1, W)
-    vv, uu = np.nonzero(invalid[v0:v1, u0:u1])
+    """The circle through the invalid pixels (depth 0) of ``depth`` (H, W) round ``centre``
+    (2,) and ``radius`` (pixels), a first guess. Each of ``passes`` soft-L1 fits (scale
+    ``loss_px``) takes the pixels between 0.55 and 1.5 radii of the last fit, so that the
+    floor's edge, a handle and a neighbour's ring weigh little. None when fewer than 20
+    pixels lie there."""
+    v0, u0, v1, u1 = _window(depth.shape, centre, 2 * radius)
+    vv, uu = np.nonzero(np.asarray(depth[v0:v1, u0:u1]) <= 0)
     q = np.stack([uu + u0, vv + v0], axis=1).astype(np.float64)
     p = np.array([centre[0], centre[1], radius], dtype=np.float64)
 
@@ -138,9 +137,18 @@ def ring_height(ring: RimRing, heights: np.ndarray, depth: np.ndarray, prior: Ri
     """A recovered mug's height (m): the 0.98 quantile of the heights of the valid pixels
     inside its ring that stand ``ring_floor_height_m`` or more above the table (its rim and
     walls), ``ring_default_height_m`` when fewer than five do; clipped to ``ring_height_range_m``."""
-    H, W = depth.shape
-    v, u = np.mgrid[0:H, 0:W]
+    v0, u0, v1, u1 = _window(depth.shape, ring.centre, 1.05 * ring.radius)
+    v, u = np.mgrid[v0:v1, u0:u1]
     inside = (u - ring.centre[0]) ** 2 + (v - ring.centre[1]) ** 2 < (1.05 * ring.radius) ** 2
-    raised = heights[inside & (depth > 0) & (heights >= prior.ring_floor_height_m)]
+    crop = heights[v0:v1, u0:u1]
+    raised = crop[inside & (depth[v0:v1, u0:u1] > 0) & (crop >= prior.ring_floor_height_m)]
     h = float(np.quantile(raised, 0.98)) if len(raised) >= 5 else prior.ring_default_height_m
     return float(np.clip(h, *prior.ring_height_range_m))
+
+
+def _window(shape: tuple[int, ...], centre: np.ndarray, half: float) -> tuple[int, int, int, int]:
+    """``(v0, u0, v1, u1)``: the pixels within ``half`` of ``centre`` (u, v) along each image
+    axis, clipped to an image of ``shape`` (H, W)."""
+    H, W = shape[:2]
+    return (max(int(centre[1] - half), 0), max(int(centre[0] - half), 0),
+            min(int(centre[1] + half) + 1, H), min(int(centre[0] + half) + 1, W))

@@ -496,7 +496,7 @@ def ring_body(body: Body, table: np.ndarray, depth: np.ndarray, K: np.ndarray, p
         return None
     rim = body.axis + body.height * n
     centre = np.array([K[0, 0] * rim[0] / rim[2] + K[0, 2], K[1, 1] * rim[1] / rim[2] + K[1, 2]])
-    ring = rim_ring.fit_rim_ring(np.asarray(depth) <= 0, centre, K[0, 0] * body.radius / rim[2])
+    ring = rim_ring.fit_rim_ring(depth, centre, K[0, 0] * body.radius / rim[2])
     if ring is None or ring.coverage < prior.ring_min_coverage:
         return None
     axis, radius = rim_ring.rim_axis(ring, body.height, K, n, d)

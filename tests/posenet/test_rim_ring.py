@@ -49,7 +49,7 @@ def test_the_ring_gives_the_axis_from_a_guess_a_centimetre_off(axis_xy):
     depth = mugs_depth([(axis_xy, 40.0)], walls_seen=True)
     rim = np.array([*axis_xy, TABLE_Z - HEIGHT])
     guess = project(rim + np.array([0.01, -0.006, 0.0]))
-    ring = fit_rim_ring(depth <= 0, guess, 0.8 * K[0, 0] * RADIUS / rim[2])
+    ring = fit_rim_ring(depth, guess, 0.8 * K[0, 0] * RADIUS / rim[2])
     assert ring is not None and ring.coverage >= 0.9
     axis, rim_radius = rim_axis(ring, HEIGHT, K, N, TABLE_Z)
     assert planar_distance(axis, np.array([*axis_xy, TABLE_Z])) < 0.003
@@ -59,7 +59,7 @@ def test_the_ring_gives_the_axis_from_a_guess_a_centimetre_off(axis_xy):
 
 def test_no_ring_where_the_depth_is_all_valid():
     depth = np.full((480, 640), TABLE_Z, dtype=np.float32)
-    assert fit_rim_ring(depth <= 0, np.array([320.0, 240.0]), 40.0) is None
+    assert fit_rim_ring(depth, np.array([320.0, 240.0]), 40.0) is None
 
 
 def test_floors_are_the_walled_in_patches_near_the_table():
